@@ -1,0 +1,68 @@
+# Parameters of the `simulator` node (PyBullet in place of Gazebo).
+# Loaded by launch/sim.launch into the node's private namespace; launch arguments
+# override some of them (world, gui, real_time_factor, spawn, noise, rolling_scan).
+# Units are SI: metres, seconds, radians, Hz.  Defaults are in
+# src/ndt2d_mapping/sim/config.py; an invalid value stops the node with a message
+# that names the parameter.
+
+# ---------------------------------------------------------------- time
+# Physics steps per simulated second [Hz] (default 240).
+physics_rate: 240.0
+# Rate of /odom, tf odom->base_footprint, /joint_states and of the drive controller [Hz] (default 50).
+odom_rate: 50.0
+# Rate of /clock in simulated time [Hz] (default 100); a tick that publishes anything
+# else also publishes /clock first.
+clock_rate: 100.0
+# 1 = real time, N = N times faster, 0 = as fast as the machine can (default 1).
+real_time_factor: 1.0
+
+# ---------------------------------------------------------------- noise
+# Random seed of the laser and odometry noise (default 0): the same seed, the same run.
+seed: 0
+# true: no added odometry noise (odometry still comes from the wheel encoders) (default false).
+ideal_odometry: false
+odometry_noise:
+  # Random error of each wheel's travel, m per sqrt(m) travelled (default 0.002):
+  # after s metres its standard deviation is wheel_slip_stddev * sqrt(s).
+  wheel_slip_stddev: 0.002
+  # Systematic heading error per metre travelled, rad/m; positive turns the estimate
+  # counter-clockwise, as unequal wheel diameters would (default 0.0005).
+  yaw_drift: 0.0005
+
+# ---------------------------------------------------------------- laser (/laser)
+laser:
+  # Rays per revolution, evenly spaced over 360 deg with no duplicated first/last ray (default 720).
+  beams: 720
+  # Revolutions per second [Hz] (default 10).
+  rate: 10.0
+  # Rays start range_min from the laser, outside the robot's own body [m] (default 0.10).
+  range_min: 0.10
+  # No hit within range_max gives +inf (REP 117) [m] (default 30).
+  range_max: 30.0
+  # Ranges are rounded to multiples of this [m] (default 0.01, the thesis's Hokuyo).
+  range_resolution: 0.01
+  # Standard deviation of the Gaussian range noise [m] (default 0.01).
+  range_noise_stddev: 0.01
+  # true: ray i is cast at stamp + i*time_increment from the pose the robot has then,
+  # as a spinning lidar does, so scans taken while moving are distorted like real ones;
+  # false: every ray at the stamp (time_increment 0) (default true).
+  rolling_scan: true
+  # Direction of the first ray in the laser frame [rad] (default -pi: behind the robot).
+  angle_min: -3.141592653589793
+
+# ---------------------------------------------------------------- drive (/cmd_vel)
+drive:
+  # Commands beyond these are clamped (with a throttled warning) [m/s, rad/s].
+  max_linear_speed: 1.0
+  max_angular_speed: 2.0
+  # Acceleration limits of the controller, as in Gazebo's diff drive plugin [m/s^2, rad/s^2].
+  max_linear_acceleration: 1.0
+  max_angular_acceleration: 3.0
+  # Torque limit of each wheel's velocity motor [N m] (the URDF joint effort limit caps it).
+  wheel_torque: 5.0
+  # Without a new /cmd_vel for this long the robot stops [s] (default 0.5).
+  cmd_timeout: 0.5
+
+# ---------------------------------------------------------------- worlds
+# Height of the walls extruded from a map_server image world (world:=map.yaml) [m].
+map_wall_height: 1.0

@@ -1,0 +1,30 @@
+<launch>
+  <!-- Simulation + mapping + a route driver: maps a world with no keyboard.
+       Ends when the route is finished; the map is then saved to maps/<world>.yaml. -->
+  <arg name="world" default="willow_garage"/>
+  <arg name="preset" default="default"/>
+  <arg name="gui" default="false"/>
+  <arg name="show_window" default="false"/>
+  <arg name="real_time_factor" default="0"/>
+  <arg name="stop_and_scan" default="false"/>
+  <arg name="rolling_scan" default="true"/>
+  <arg name="ideal_odometry" default="false"/>
+  <arg name="save_path" default="$(find ndt2d_mapping)/maps/$(arg world).yaml"/>
+
+  <include file="$(find ndt2d_mapping)/launch/sim.launch">
+    <arg name="world" value="$(arg world)"/>
+    <arg name="gui" value="$(arg gui)"/>
+    <arg name="real_time_factor" value="$(arg real_time_factor)"/>
+    <arg name="rolling_scan" value="$(arg rolling_scan)"/>
+    <arg name="ideal_odometry" value="$(arg ideal_odometry)"/>
+  </include>
+  <include file="$(find ndt2d_mapping)/launch/mapping.launch">
+    <arg name="preset" value="$(arg preset)"/>
+    <arg name="show_window" value="$(arg show_window)"/>
+    <arg name="save_path" value="$(arg save_path)"/>
+  </include>
+  <node pkg="ndt2d_mapping" type="drive_route" name="drive_route" output="screen" required="true">
+    <param name="route" value="$(arg world)"/>
+    <param name="stop_and_scan" value="$(arg stop_and_scan)"/>
+  </node>
+</launch>

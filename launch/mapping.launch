@@ -1,0 +1,25 @@
+<launch>
+  <!-- The mapping half: the data_handle node (NDT map from /laser and /odom).
+       Start it separately from sim.launch, so it can be restarted alone. -->
+  <!-- A preset of config/presets (default, thesis_unconstrained, thesis_constrained,
+       thesis_stationary) or the path of a preset YAML -->
+  <arg name="preset" default="default"/>
+  <!-- Override the preset's pose source: tf (pose per ray) or odom (latest odometry); empty = the preset's -->
+  <arg name="pose_source" default=""/>
+  <!-- Open the matplotlib map window (without a display: PNG snapshots) -->
+  <arg name="show_window" default="true"/>
+  <!-- A saved map to continue; empty = start a new map -->
+  <arg name="map_file" default=""/>
+  <!-- Where ~save_map and shutdown write the map (map_file, if given, is overwritten instead) -->
+  <arg name="save_path" default="$(find ndt2d_mapping)/maps/ndt_map.yaml"/>
+  <arg name="use_sim_time" default="true"/>
+
+  <param name="/use_sim_time" value="$(arg use_sim_time)"/>
+  <node pkg="ndt2d_mapping" type="data_handle" name="data_handle" output="screen" required="true">
+    <param name="preset" value="$(arg preset)"/>
+    <param name="pose_source" value="$(arg pose_source)" if="$(eval pose_source != '')"/>
+    <param name="show_window" value="$(arg show_window)"/>
+    <param name="map_file" value="$(arg map_file)"/>
+    <param name="save_path" value="$(arg save_path)"/>
+  </node>
+</launch>

@@ -1,0 +1,43 @@
+<launch>
+  <!-- The simulation half: PyBullet simulator (in place of Gazebo) + robot_state_publisher.
+       Start the mapping separately (mapping.launch), so either can be restarted alone. -->
+  <!-- A shipped world (obstacles, rooms, willow_garage), an SDF .world path, or a map_server .yaml -->
+  <arg name="world" default="willow_garage"/>
+  <!-- true: open PyBullet's window (needs a display) -->
+  <arg name="gui" default="false"/>
+  <!-- 1 real time, N times faster, 0 as fast as possible -->
+  <arg name="real_time_factor" default="1.0"/>
+  <!-- Spawn pose in the world frame; empty = the world's default (worlds/worlds.yaml) -->
+  <arg name="spawn_x" default=""/>
+  <arg name="spawn_y" default=""/>
+  <arg name="spawn_yaw" default=""/>
+  <!-- true: no added odometry noise -->
+  <arg name="ideal_odometry" default="false"/>
+  <!-- Standard deviation of the laser's range noise [m] -->
+  <arg name="laser_noise" default="0.01"/>
+  <!-- true: each ray at its own moment of the 0.1 s sweep (a spinning lidar) -->
+  <arg name="rolling_scan" default="true"/>
+  <!-- Random seed of all noise -->
+  <arg name="seed" default="0"/>
+
+  <param name="/use_sim_time" value="true"/>
+  <param name="robot_description" command="xacro '$(find ndt2d_mapping)/urdf/myrobot.xacro'"/>
+
+  <node pkg="ndt2d_mapping" type="simulator" name="simulator" output="screen" required="true">
+    <rosparam command="load" file="$(find ndt2d_mapping)/config/simulator.yaml"/>
+    <param name="world" value="$(arg world)"/>
+    <param name="gui" value="$(arg gui)"/>
+    <param name="real_time_factor" value="$(arg real_time_factor)"/>
+    <param name="spawn_x" value="$(arg spawn_x)"/>
+    <param name="spawn_y" value="$(arg spawn_y)"/>
+    <param name="spawn_yaw" value="$(arg spawn_yaw)"/>
+    <param name="ideal_odometry" value="$(arg ideal_odometry)"/>
+    <param name="laser/range_noise_stddev" value="$(arg laser_noise)"/>
+    <param name="laser/rolling_scan" value="$(arg rolling_scan)"/>
+    <param name="seed" value="$(arg seed)"/>
+  </node>
+
+  <node pkg="robot_state_publisher" type="robot_state_publisher" name="robot_state_publisher">
+    <param name="publish_frequency" value="20.0"/>
+  </node>
+</launch>

@@ -1,0 +1,279 @@
+"""NDT map files: versioned, human-readable YAML, written atomically.
+
+Format ``ndt2d_map`` version 1 (documented in the README, "Map file format")::
+
+    format: ndt2d_map
+    version: 1
+    frame_id: odom
+    cell_size: 0.5
+    config: {...}          # the MappingConfig the map was built with (a preset's keys)
+    statistics: {...}      # cells, points, scans used and skipped (informative)
+    columns: [ix, iy, n, ...]
+    cells:                 # one row per cell, in the order of `columns`
+    - [ix, iy, n, ...]
+
+Columns by ``config.cell_update``:
+
+* ``exact``: ix iy n mean_x mean_y cov_xx cov_xy cov_yy - the exact mean and the
+  sample covariance (n − 1 in the denominator; zeros when n = 1) of every point seen,
+  from which the running sums are restored exactly;
+* ``thesis``: ix iy n fits mean_x mean_y sigma_along sigma_across beta, plus
+  ``pending: [[ix, iy, x, y], ...]`` (points not yet fitted);
+* ``window``: as thesis, plus ``history: [[ix, iy, slot, mean_x, mean_y, sigma_along,
+  sigma_across, beta], ...]`` (the last window_size fits).
+
+Every write goes to a temporary file in the same folder, then is renamed over the
+target: a crash never leaves a half-written map.  Loading checks everything and
+raises :class:`MapFileError` naming the file (and row) at fault; it never writes.
+"""
+from __future__ import annotations
+
+import datetime
+import math
+import os
+import tempfile
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, Dict, Optional
+
+import numpy as np
+import yaml
+
+from .errors import ConfigError, MapFileError
+from .mapping import MappingConfig, config_as_dict, mapping_config_from_dict
+from .ndt import NDTGrid
+
+FORMAT = "ndt2d_map"
+VERSION = 1
+COLUMNS = {
+    "exact": ["ix", "iy", "n", "mean_x", "mean_y", "cov_xx", "cov_xy", "cov_yy"],
+    "thesis": ["ix", "iy", "n", "fits", "mean_x", "mean_y", "sigma_along", "sigma_across", "beta"],
+    "window": ["ix", "iy", "n", "fits", "mean_x", "mean_y", "sigma_along", "sigma_across", "beta"],
+}
+HISTORY_COLUMNS = ["ix", "iy", "slot", "mean_x", "mean_y", "sigma_along", "sigma_across", "beta"]
+PENDING_COLUMNS = ["ix", "iy", "x", "y"]
+
+
+@contextmanager
+def atomic_write(path: str, mode: str = "w"):
+    """Open a temporary file beside ``path``; on success fsync and rename it over
+    ``path``, on failure remove it (``path`` is left as it was)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(handle, mode) as stream:
+            yield stream
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        try:
+            os.unlink(temporary)
+        except OSError:
+            pass
+        raise
+
+
+def _number(value: float) -> str:
+    """Shortest text that reads back as the same float64."""
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    value = float(value)
+    if value.is_integer() and abs(value) < 1e15:
+        return str(int(value)) + ".0"
+    return repr(value)
+
+
+def _rows(array: np.ndarray, integer_columns: int) -> str:
+    lines = []
+    for row in array:
+        parts = [str(int(v)) for v in row[:integer_columns]] + [_number(v) for v in row[integer_columns:]]
+        lines.append("- [" + ", ".join(parts) + "]")
+    return "\n".join(lines) + "\n" if lines else ""
+
+
+@dataclass
+class LoadedMap:
+    """A map read from a file: its grid, config, frame and the header's statistics."""
+
+    grid: NDTGrid
+    config: MappingConfig
+    frame_id: str
+    statistics: Dict[str, Any]
+
+
+def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "odom",
+             statistics: Optional[Dict[str, Any]] = None) -> int:
+    """Write ``grid`` to ``path`` atomically; returns the file's size in bytes."""
+    state = grid.state()
+    mode = config.ndt.cell_update
+    header = {
+        "format": FORMAT,
+        "version": VERSION,
+        "created": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
+        "frame_id": frame_id,
+        "cell_size": float(config.ndt.cell_size),
+        "config": {k: (float(v) if isinstance(v, float) else v) for k, v in config_as_dict(config).items()},
+        "statistics": dict(statistics or {}),
+        "columns": COLUMNS[mode],
+    }
+    index, n = state["index"], state["n_seen"]
+    if mode == "exact":
+        sums = state["sums"]
+        mean_rel = sums[:, 0:2] / n[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            denominator = np.where(n > 1, n - 1, 1)[:, None]
+            cov = np.column_stack([sums[:, 2] - n * mean_rel[:, 0] ** 2, sums[:, 3] - n * mean_rel[:, 0] * mean_rel[:, 1],
+                                   sums[:, 4] - n * mean_rel[:, 1] ** 2]) / denominator
+        cov[n <= 1] = 0.0
+        mean = index * config.ndt.cell_size + mean_rel
+        table = np.column_stack([index, n, mean, cov])
+        body = "cells:\n" + _rows(table, 3)
+    else:
+        table = np.column_stack([index, n, state["fits"], state["mean"], state["sigma"], state["beta"]])
+        body = "cells:\n" + _rows(table, 4)
+        pending_index = index[state["pending_slot"]] if len(state["pending_slot"]) else np.zeros((0, 2))
+        body += "pending_columns: {}\npending:\n".format(_flow(PENDING_COLUMNS))
+        body += _rows(np.column_stack([pending_index, state["pending"]]), 2) if len(state["pending"]) else ""
+        if mode == "window":
+            rows = []
+            fits = state["fits"]
+            for slot in range(state["history"].shape[1]):
+                present = np.flatnonzero(fits > slot)
+                if len(present):
+                    rows.append(np.column_stack([index[present], np.full(len(present), slot), state["history"][present, slot]]))
+            history = np.vstack(rows) if rows else np.zeros((0, 8))
+            body += "history_columns: {}\nhistory:\n".format(_flow(HISTORY_COLUMNS)) + _rows(history, 3)
+    text = "# NDT map of ndt2d_mapping (format: README, 'Map file format').\n"
+    text += yaml.safe_dump(header, sort_keys=False, default_flow_style=None, width=100) + body
+    with atomic_write(path) as stream:
+        stream.write(text)
+    return len(text.encode())
+
+
+def _flow(items) -> str:
+    return "[" + ", ".join(items) + "]"
+
+
+def _table(path: str, doc: Dict[str, Any], key: str, columns, required: bool = True) -> np.ndarray:
+    rows = doc.get(key)
+    if rows is None:
+        if required:
+            raise MapFileError("{}: missing {!r}".format(path, key))
+        return np.zeros((0, len(columns)))
+    if not isinstance(rows, list):
+        raise MapFileError("{}: {!r} must be a list of rows".format(path, key))
+    for number, row in enumerate(rows):
+        if not isinstance(row, list) or len(row) != len(columns):
+            raise MapFileError("{}: {} row {} must hold {} numbers ({}), got {!r}".format(
+                path, key, number + 1, len(columns), ", ".join(columns), row))
+        for value in row:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise MapFileError("{}: {} row {}: {!r} is not a finite number".format(path, key, number + 1, value))
+    return np.array(rows, dtype=float).reshape(-1, len(columns))
+
+
+def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
+    """Read and check a map file.  With ``expect``, the map must have been built with
+    the same cell_size and cell_update (else it cannot be continued)."""
+    try:
+        with open(path) as stream:
+            doc = yaml.load(stream, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except FileNotFoundError:
+        raise MapFileError("{}: no such map file".format(path)) from None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise MapFileError("{}: not a valid YAML map file: {}".format(path, exc)) from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise MapFileError("{}: not an ndt2d_mapping map (expected 'format: {}')".format(path, FORMAT))
+    version = doc.get("version")
+    if version != VERSION:
+        raise MapFileError("{}: map format version {!r} is not supported (this is version {})".format(
+            path, version, VERSION))
+    try:
+        config = mapping_config_from_dict(doc.get("config") or {})
+    except ConfigError as exc:
+        raise MapFileError("{}: bad 'config': {}".format(path, exc)) from None
+    cell_size = doc.get("cell_size")
+    if cell_size != config.ndt.cell_size:
+        raise MapFileError("{}: cell_size {!r} disagrees with config cell_size {!r}".format(
+            path, cell_size, config.ndt.cell_size))
+    mode = config.ndt.cell_update
+    if doc.get("columns") != COLUMNS[mode]:
+        raise MapFileError("{}: columns {!r} do not fit cell_update {!r} (expected {})".format(
+            path, doc.get("columns"), mode, COLUMNS[mode]))
+    if expect is not None:
+        for name in ("cell_size", "cell_update"):
+            have, want = getattr(config.ndt, name), getattr(expect.ndt, name)
+            if have != want:
+                raise MapFileError("{}: the map was built with {} {!r}; this configuration uses {!r}, so the map "
+                                   "cannot be continued".format(path, name, have, want))
+    table = _table(path, doc, "cells", COLUMNS[mode])
+    index = table[:, 0:2]
+    if not np.array_equal(index, np.round(index)):
+        raise MapFileError("{}: cell indices ix, iy must be integers".format(path))
+    index = index.astype(np.int64)
+    n = table[:, 2]
+    if (n < 1).any() or not np.array_equal(n, np.round(n)):
+        row = int(np.flatnonzero((n < 1) | (n != np.round(n)))[0]) + 1
+        raise MapFileError("{}: cells row {}: n must be a positive integer".format(path, row))
+    n = n.astype(np.int64)
+    size = config.ndt.cell_size
+    column = {name: i for i, name in enumerate(COLUMNS[mode])}
+    mean = table[:, [column["mean_x"], column["mean_y"]]]
+    outside = np.any((mean < index * size - 1e-6) | (mean > (index + 1) * size + 1e-6), axis=1)
+    if mode == "exact" and outside.any():
+        row = int(np.flatnonzero(outside)[0]) + 1
+        raise MapFileError("{}: cells row {}: the mean lies outside cell ({}, {})".format(path, row, *index[row - 1]))
+    state: Dict[str, np.ndarray] = {"index": index, "n_seen": n}
+    if mode == "exact":
+        cxx, cxy, cyy = table[:, 5], table[:, 6], table[:, 7]
+        bad = (cxx < -1e-12) | (cyy < -1e-12) | (cxx * cyy - cxy * cxy < -1e-12 * np.maximum(cxx * cyy, 1e-30))
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0]) + 1
+            raise MapFileError("{}: cells row {}: the covariance is not positive semi-definite".format(path, row))
+        mean_rel = mean - index * size
+        k = np.where(n > 1, n - 1, 0)
+        state["sums"] = np.column_stack([n * mean_rel[:, 0], n * mean_rel[:, 1],
+                                         k * cxx + n * mean_rel[:, 0] ** 2, k * cxy + n * mean_rel[:, 0] * mean_rel[:, 1],
+                                         k * cyy + n * mean_rel[:, 1] ** 2])
+        state["fits"] = np.zeros(len(n), dtype=np.int64)
+    else:
+        state["fits"] = table[:, 3].astype(np.int64)
+        state["mean"] = mean
+        state["sigma"] = table[:, [6, 7]]
+        state["beta"] = table[:, 8]
+        if (state["sigma"] < 0).any():
+            raise MapFileError("{}: a sigma is negative".format(path))
+        pending = _table(path, doc, "pending", PENDING_COLUMNS, required=False)
+        slots = _slots(path, index, pending[:, 0:2], "pending")
+        state["pending"], state["pending_slot"] = pending[:, 2:4], slots
+        if mode == "window":
+            history = _table(path, doc, "history", HISTORY_COLUMNS, required=False)
+            k = config.ndt.window_size
+            hist = np.zeros((len(n), k, 5))
+            hslots = _slots(path, index, history[:, 0:2], "history")
+            position = history[:, 2].astype(np.int64)
+            if ((position < 0) | (position >= k)).any():
+                raise MapFileError("{}: history slot outside 0..{}".format(path, k - 1))
+            hist[hslots, position] = history[:, 3:8]
+            state["history"] = hist
+    try:
+        grid = NDTGrid.from_state(config.ndt, state)
+    except ValueError as exc:
+        raise MapFileError("{}: {}".format(path, exc)) from None
+    return LoadedMap(grid, config, str(doc.get("frame_id", "odom")), dict(doc.get("statistics") or {}))
+
+
+def _slots(path: str, index: np.ndarray, rows: np.ndarray, what: str) -> np.ndarray:
+    if not len(rows):
+        return np.zeros(0, dtype=np.int64)
+    lookup = {(int(a), int(b)): i for i, (a, b) in enumerate(index)}
+    slots = []
+    for number, (a, b) in enumerate(rows.astype(np.int64)):
+        slot = lookup.get((int(a), int(b)))
+        if slot is None:
+            raise MapFileError("{}: {} row {} refers to cell ({}, {}), which is not in 'cells'".format(
+                path, what, number + 1, a, b))
+        slots.append(slot)
+    return np.array(slots, dtype=np.int64)

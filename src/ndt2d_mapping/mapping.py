@@ -1,0 +1,212 @@
+"""The mapping pipeline without ROS: scan → points → cells, with motion gating, the
+laser pose per ray, statistics, and the presets of ``config/presets``.
+
+The ``data_handle`` node, ``build_map`` and the in-process experiments all feed scans
+through :class:`Mapper`; only where the poses come from differs.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any, Dict, Mapping, Optional, Tuple
+
+import numpy as np
+import yaml
+
+from .errors import ConfigError
+from .ndt import NDTConfig, NDTGrid
+from .poses import PoseHistory
+from .scan import ScanData, ScanRejected, beam_times, scan_points, validate_scan
+
+PACKAGE_ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+PRESETS_DIR = os.path.join(PACKAGE_ROOT, "config", "presets")
+DEFAULT_PRESET = "default"
+POSE_SOURCES = ("tf", "odom")
+GATINGS = ("none", "no_rotation", "stationary_only")
+
+# Reasons a scan is not used, besides those of ndt2d_mapping.scan.
+ROTATING = "rotating"
+MOVING = "moving"
+NO_POSE = "no_pose"
+
+
+@dataclass(frozen=True)
+class MappingConfig:
+    """Everything that decides how a map is built (the NDT cells plus the pipeline)."""
+
+    ndt: NDTConfig = field(default_factory=NDTConfig)
+    pose_source: str = "tf"               # tf: pose per ray at its time; odom: the latest odometry
+    gating: str = "none"                  # none | no_rotation | stationary_only
+    gating_linear_speed: float = 0.01     # m/s; slower counts as standing still
+    gating_angular_speed: float = 0.02    # rad/s; slower counts as not rotating
+    ellipse_sigma: float = 3.0            # k: ellipses are drawn with semi-axes k·σ
+    max_range: float = math.inf           # m; longer ranges are not used (inf: all valid ones)
+    preset: str = DEFAULT_PRESET          # the preset this came from (for map files)
+
+    def validate(self) -> "MappingConfig":
+        self.ndt.validate()
+        if self.pose_source not in POSE_SOURCES:
+            raise ConfigError("parameter 'pose_source' must be one of {}, got {!r}".format(
+                ", ".join(POSE_SOURCES), self.pose_source))
+        if self.gating not in GATINGS:
+            raise ConfigError("parameter 'gating' must be one of {}, got {!r}".format(", ".join(GATINGS), self.gating))
+        for name in ("gating_linear_speed", "gating_angular_speed", "ellipse_sigma", "max_range"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or math.isnan(value):
+                raise ConfigError("parameter {!r} must be a positive number, got {!r}".format(name, value))
+        return self
+
+
+_NDT_KEYS = {f.name for f in fields(NDTConfig)}
+_PIPELINE_KEYS = {f.name for f in fields(MappingConfig)} - {"ndt"}
+
+
+def mapping_config_from_dict(values: Mapping[str, Any], base: Optional[MappingConfig] = None) -> MappingConfig:
+    """A :class:`MappingConfig` from flat keys (those of NDTConfig and MappingConfig),
+    over ``base`` (default: the built-in defaults).  Unknown keys are an error."""
+    base = base or MappingConfig()
+    unknown = set(values) - _NDT_KEYS - _PIPELINE_KEYS
+    if unknown:
+        raise ConfigError("unknown mapping parameter(s): {} (known: {})".format(
+            ", ".join(sorted(unknown)), ", ".join(sorted(_NDT_KEYS | _PIPELINE_KEYS))))
+    ndt_values, pipe_values = {}, {}
+    for key, value in values.items():
+        default = getattr(base.ndt, key) if key in _NDT_KEYS else getattr(base, key)
+        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if isinstance(default, float) and isinstance(value, str) and value.strip().lower() in ("inf", ".inf"):
+            value = math.inf
+        (ndt_values if key in _NDT_KEYS else pipe_values)[key] = value
+    config = replace(base, ndt=replace(base.ndt, **ndt_values), **pipe_values)
+    return config.validate()
+
+
+def available_presets() -> Dict[str, str]:
+    """Preset name → file, from config/presets."""
+    if not os.path.isdir(PRESETS_DIR):
+        return {}
+    return {os.path.splitext(f)[0]: os.path.join(PRESETS_DIR, f)
+            for f in sorted(os.listdir(PRESETS_DIR)) if f.endswith(".yaml")}
+
+
+def load_preset(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None) -> MappingConfig:
+    """A preset by name (``config/presets/<name>.yaml``) or path, with ``overrides``."""
+    presets = available_presets()
+    path = presets.get(name_or_path, name_or_path)
+    if not os.path.isfile(path):
+        raise ConfigError("unknown preset {!r}: give one of {} or the path of a preset YAML".format(
+            name_or_path, ", ".join(presets) or "(none found)"))
+    try:
+        with open(path) as stream:
+            values = yaml.safe_load(stream) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError("{}: not valid YAML: {}".format(path, exc)) from None
+    if not isinstance(values, dict):
+        raise ConfigError("{}: a preset is a mapping of parameters".format(path))
+    values = dict(values)
+    values.setdefault("preset", os.path.splitext(os.path.basename(path))[0])
+    try:
+        config = mapping_config_from_dict(values)
+    except ConfigError as exc:
+        raise ConfigError("{}: {}".format(path, exc)) from None
+    return mapping_config_from_dict(dict(overrides or {}), base=config) if overrides else config
+
+
+def config_as_dict(config: MappingConfig) -> Dict[str, Any]:
+    """Flat dict of a MappingConfig (the keys of a preset file)."""
+    flat = asdict(config.ndt)
+    flat.update({k: v for k, v in asdict(config).items() if k != "ndt"})
+    return flat
+
+
+@dataclass
+class MapStatistics:
+    """What happened to the scans and points so far."""
+
+    scans_received: int = 0
+    scans_used: int = 0
+    scans_skipped: Dict[str, int] = field(default_factory=dict)
+    points_used: int = 0
+    points_refused: int = 0
+    processing_time: float = 0.0      # s spent in Mapper.integrate
+    last_processing_time: float = 0.0
+
+    def skip(self, reason: str) -> None:
+        self.scans_skipped[reason] = self.scans_skipped.get(reason, 0) + 1
+
+
+def compose(pose, offset) -> np.ndarray:
+    """Pose(s) (…, 3) ⊕ offset (x, y, yaw) in the robot frame: the laser's pose."""
+    pose = np.asarray(pose, dtype=float)
+    ox, oy, oyaw = offset
+    if ox == 0.0 and oy == 0.0 and oyaw == 0.0:
+        return pose
+    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
+    return np.stack([pose[..., 0] + c * ox - s * oy, pose[..., 1] + s * ox + c * oy, pose[..., 2] + oyaw], -1)
+
+
+def ray_poses(scan: ScanData, history: PoseHistory, tolerance: float = 0.0) -> np.ndarray:
+    """The laser pose at each beam's time, interpolated from ``history``: (N, 3), or
+    (3,) when the whole scan was taken at one instant (time_increment 0)."""
+    if scan.time_increment == 0.0:
+        return history.interpolate([scan.stamp], tolerance)[0]
+    return history.interpolate(beam_times(scan), tolerance)
+
+
+class Mapper:
+    """The ``Robot`` pipeline's core: gate a scan on the robot's motion, turn it into
+    points with the given laser poses and bin them into the NDT grid."""
+
+    def __init__(self, config: MappingConfig, grid: Optional[NDTGrid] = None):
+        self.config = config.validate()
+        self.grid = grid if grid is not None else NDTGrid(config.ndt)
+        self.stats = MapStatistics()
+
+    def gate(self, max_linear: float, max_angular: float) -> Optional[str]:
+        """Reason to skip a scan taken while the robot moved at up to ``max_linear`` m/s
+        and ``max_angular`` rad/s, or None to use it."""
+        cfg = self.config
+        if cfg.gating == "none":
+            return None
+        if max_angular > cfg.gating_angular_speed:
+            return ROTATING
+        if cfg.gating == "stationary_only" and max_linear > cfg.gating_linear_speed:
+            return MOVING
+        return None
+
+    def integrate(self, scan: ScanData, poses, motion: Optional[Tuple[float, float]] = None) -> Optional[str]:
+        """Add one scan.  ``poses``: the laser pose (3,) or one per beam (N, 3) in the map
+        frame; ``motion``: (max |v|, max |ω|) during the scan, for gating.  Returns None
+        when the scan was used, else the reason it was skipped (also counted)."""
+        started = time.perf_counter()
+        self.stats.scans_received += 1
+        try:
+            valid = validate_scan(scan)
+        except ScanRejected as rejected:
+            self.stats.skip(rejected.reason)
+            return rejected.reason
+        if motion is not None:
+            reason = self.gate(*motion)
+            if reason is not None:
+                self.stats.skip(reason)
+                return reason
+        if self.config.max_range != math.inf:
+            valid &= np.asarray(scan.ranges) <= self.config.max_range
+        points, _ = scan_points(scan, poses, valid)
+        refused_before = self.grid.points_refused
+        self.stats.points_used += self.grid.add_points(points)
+        self.stats.points_refused += self.grid.points_refused - refused_before
+        self.grid.update()
+        self.stats.scans_used += 1
+        elapsed = time.perf_counter() - started
+        self.stats.processing_time += elapsed
+        self.stats.last_processing_time = elapsed
+        return None
+
+    def skip(self, reason: str) -> str:
+        """Count a scan skipped before it reached :meth:`integrate` (e.g. no pose)."""
+        self.stats.scans_received += 1
+        self.stats.skip(reason)
+        return reason

@@ -1,0 +1,80 @@
+"""``drive_route`` node: drives the robot along a route of waypoints (config/routes),
+so demos and tests need no keyboard.
+
+Subscribes ``/odom``, publishes ``/cmd_vel`` at ``~rate`` Hz (sim time).  Parameters:
+``~route`` (a name in config/routes or a YAML path), ``~linear_speed``,
+``~angular_speed``, ``~goal_tolerance``, ``~heading_tolerance``, ``~stop_and_scan``,
+``~stop_duration``, ``~scan_spacing`` (see ``ndt2d_mapping.route.RouteConfig``),
+``~rate`` (20 Hz), ``~start_delay`` (s of sim time before moving, 1.0).  Exits 0 when
+the last waypoint is reached (so a launch file can end with it).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+from dataclasses import fields, replace
+
+import rospy
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry as OdometryMsg
+
+from ..errors import ConfigError
+from ..route import RouteConfig, RouteFollower, load_route, route_length
+from .conversions import odometry_from_msg
+
+
+def main():
+    rospy.init_node("drive_route")
+    try:
+        route_name = str(rospy.get_param("~route", "willow_garage"))
+        world, waypoints = load_route(route_name)
+        values = {}
+        for f in fields(RouteConfig):
+            if rospy.has_param("~" + f.name):
+                values[f.name] = rospy.get_param("~" + f.name)
+        config = replace(RouteConfig(), **values).validate()
+        rate_hz = float(rospy.get_param("~rate", 20.0))
+        start_delay = float(rospy.get_param("~start_delay", 1.0))
+        if not rate_hz > 0 or not math.isfinite(rate_hz):
+            raise ConfigError("parameter '~rate' must be a positive number, got {!r}".format(rate_hz))
+    except ConfigError as error:
+        rospy.logfatal(str(error))
+        sys.exit(2)
+    follower = RouteFollower(waypoints, config)
+    pub = rospy.Publisher("cmd_vel", Twist, queue_size=1)
+    lock = threading.Lock()
+    latest = {}
+
+    def on_odom(msg):
+        with lock:
+            latest["odom"] = odometry_from_msg(msg)
+
+    rospy.Subscriber("odom", OdometryMsg, on_odom, queue_size=1)
+    rospy.loginfo("driving route {!r} ({} waypoints, {:.1f} m{})".format(
+        route_name, len(waypoints), route_length(waypoints),
+        ", stop and scan every {} m for {} s".format(config.scan_spacing, config.stop_duration)
+        if config.stop_and_scan else ""))
+    while not rospy.is_shutdown() and rospy.Time.now().to_sec() == 0.0:
+        rospy.sleep(0.01)
+    rate = rospy.Rate(rate_hz)
+    first_odom = None
+    try:
+        while not rospy.is_shutdown() and not follower.done:
+            with lock:
+                odom = latest.get("odom")
+            now = rospy.Time.now().to_sec()
+            if odom is not None and first_odom is None:
+                first_odom = now
+            if odom is None or now - first_odom < start_delay:
+                rate.sleep()   # wait for odometry, then give the mapper a moment to start
+                continue
+            v, w = follower.command(now, odom[1])
+            twist = Twist()
+            twist.linear.x, twist.angular.z = v, w
+            pub.publish(twist)
+            rate.sleep()
+    except rospy.ROSInterruptException:
+        return
+    pub.publish(Twist())
+    rospy.loginfo("route {!r} finished at t={:.1f} s ({} stops)".format(route_name, rospy.Time.now().to_sec(), follower.stops))

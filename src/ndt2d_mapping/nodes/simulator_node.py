@@ -1,0 +1,179 @@
+"""``simulator`` node: the PyBullet simulation on ROS topics, in place of Gazebo.
+
+Subscribes ``/cmd_vel`` (geometry_msgs/Twist).  Publishes, all messages of one physics
+tick with one stamp: ``/clock``, ``/odom`` (nav_msgs/Odometry) with tf
+``odom → base_footprint``, ``/joint_states`` (the wheels), ``/laser``
+(sensor_msgs/LaserScan; stamp = first ray) and ``/ground_truth/odom`` (the true pose in
+the ``world`` frame).  Services ``~pause_physics``, ``~unpause_physics`` and ``~reset``
+(std_srvs/Empty).  Parameters: ``config/simulator.yaml`` (every key commented there).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+
+import rospy
+import tf2_ros
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry as OdometryMsg
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, LaserScan
+from std_srvs.srv import Empty, EmptyResponse
+
+from ..errors import ConfigError, WorldError
+from ..sim.config import simulator_config_from_dict
+from ..sim.robot_description import read_drive_geometry
+from ..sim.simulation import Odometry, Simulation
+from ..sim.worlds import DEFAULT_WORLD, resolve_world
+from . import conversions
+
+# Private parameters that are not part of SimulatorConfig.
+NODE_PARAMS = {"world": DEFAULT_WORLD, "odom_frame": "odom", "world_frame": "world",
+               "robot_description_param": "robot_description", "spawn_x": None, "spawn_y": None,
+               "spawn_yaw": None}
+
+
+class SimulatorNode:
+    """Thin ROS layer: owns a :class:`Simulation`, steps it and publishes what it reports."""
+
+    def __init__(self, sim: Simulation, odom_frame: str, world_frame: str):
+        self.sim = sim
+        self.odom_frame = odom_frame
+        self.world_frame = world_frame
+        g = sim.geometry
+        self.base_frame = g.base_frame
+        self.laser_frame = g.laser_frame
+        self._lock = threading.Lock()
+        self._paused = False
+        self._reset_requested = False
+        self._pending_command = None
+        self.clock_pub = rospy.Publisher("/clock", Clock, queue_size=10)
+        self.odom_pub = rospy.Publisher("odom", OdometryMsg, queue_size=10)
+        self.truth_pub = rospy.Publisher("ground_truth/odom", OdometryMsg, queue_size=10)
+        self.joint_pub = rospy.Publisher("joint_states", JointState, queue_size=10)
+        self.laser_pub = rospy.Publisher("laser", LaserScan, queue_size=10)
+        self.tf = tf2_ros.TransformBroadcaster()
+        rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=10)
+        rospy.Service("~pause_physics", Empty, self._on_pause)
+        rospy.Service("~unpause_physics", Empty, self._on_unpause)
+        rospy.Service("~reset", Empty, self._on_reset)
+
+    # ------------------------------------------------------------- callbacks
+    def _on_cmd_vel(self, msg: Twist):
+        linear, angular = msg.linear.x, msg.angular.z
+        if not (math.isfinite(linear) and math.isfinite(angular)):
+            rospy.logwarn_throttle(5.0, "ignoring a non-finite /cmd_vel (linear.x={}, angular.z={})".format(
+                linear, angular))
+            return
+        with self._lock:
+            self._pending_command = (linear, angular)
+
+    def _on_pause(self, _req):
+        self._paused = True
+        return EmptyResponse()
+
+    def _on_unpause(self, _req):
+        self._paused = False
+        return EmptyResponse()
+
+    def _on_reset(self, _req):
+        with self._lock:
+            self._reset_requested = True
+        return EmptyResponse()
+
+    # ------------------------------------------------------------- publishing
+    def _publish_odometry(self, odom: Odometry):
+        self.odom_pub.publish(conversions.odometry_msg(odom, self.odom_frame, self.base_frame))
+        self.tf.sendTransform(conversions.transform_msg(odom.stamp, self.odom_frame, self.base_frame, odom.pose))
+        positions, velocities = self.sim.wheel_states()
+        g = self.sim.geometry
+        self.joint_pub.publish(conversions.joint_state_msg(odom.stamp, [g.left_wheel_joint, g.right_wheel_joint],
+                                                           positions, velocities))
+        if self.truth_pub.get_num_connections():
+            linear, angular = self.sim.true_twist()
+            truth = Odometry(odom.stamp, self.sim.true_pose(), linear, angular,
+                             odom.pose_covariance * 0, odom.twist_covariance * 0)
+            self.truth_pub.publish(conversions.odometry_msg(truth, self.world_frame, self.base_frame))
+
+    def spin(self):
+        sim = self.sim
+        rtf = sim.config.real_time_factor
+        anchor_wall, anchor_sim = time.monotonic(), sim.time
+        warned = 0
+        while not rospy.is_shutdown():
+            with self._lock:
+                command, self._pending_command = self._pending_command, None
+                reset, self._reset_requested = self._reset_requested, False
+            if reset:
+                sim.reset()
+                rospy.loginfo("simulation reset: robot back at its spawn pose")
+            if command is not None:
+                requested = command
+                applied = sim.set_command(*command)
+                if applied != tuple(requested) and time.monotonic() - warned > 5.0:
+                    warned = time.monotonic()
+                    rospy.logwarn("/cmd_vel ({:.3f} m/s, {:.3f} rad/s) exceeds the robot's limits; "
+                                  "clamped to ({:.3f}, {:.3f})".format(*requested, *applied))
+            if self._paused:
+                time.sleep(0.01)
+                anchor_wall, anchor_sim = time.monotonic(), sim.time
+                continue
+            out = sim.step()
+            if out.clock:
+                self.clock_pub.publish(Clock(clock=conversions.stamp(out.time)))
+            if out.odometry is not None:
+                self._publish_odometry(out.odometry)
+            if out.scan is not None:
+                self.laser_pub.publish(conversions.laser_scan_msg(out.scan, self.laser_frame))
+            if rtf > 0 and out.clock:
+                ahead = (sim.time - anchor_sim) / rtf - (time.monotonic() - anchor_wall)
+                if ahead > 0:
+                    time.sleep(ahead)
+                elif ahead < -0.5:  # cannot keep up: do not try to catch up later
+                    anchor_wall, anchor_sim = time.monotonic(), sim.time
+
+
+def read_params():
+    """All private parameters: (SimulatorConfig, node settings)."""
+    params = rospy.get_param("~", {})
+    node = {key: params.pop(key, default) for key, default in NODE_PARAMS.items()}
+    config = simulator_config_from_dict(params)
+    return config, node
+
+
+def main():
+    rospy.init_node("simulator")
+    try:
+        config, node = read_params()
+        world, spawn = resolve_world(str(node["world"]), config.map_wall_height)
+        for warning in world.warnings:
+            rospy.logwarn(warning)
+        spawn = list(spawn if spawn is not None else config.spawn)
+        for index, key in enumerate(("spawn_x", "spawn_y", "spawn_yaw")):
+            value = node[key]
+            if value is not None and value != "":
+                try:
+                    spawn[index] = float(value)
+                except (TypeError, ValueError):
+                    raise ConfigError("parameter {!r} must be a number, got {!r}".format("~" + key, value)) from None
+                if not math.isfinite(spawn[index]):
+                    raise ConfigError("parameter {!r} must be finite, got {!r}".format("~" + key, value))
+        description_param = node["robot_description_param"]
+        if not rospy.has_param(description_param):
+            raise ConfigError("no robot description: parameter {!r} is not set (sim.launch sets it with "
+                              "xacro from urdf/myrobot.xacro)".format(rospy.resolve_name(description_param)))
+        urdf = rospy.get_param(description_param)
+        sim = Simulation(world, urdf, config, spawn=tuple(spawn), geometry=read_drive_geometry(urdf))
+    except (ConfigError, WorldError) as error:
+        rospy.logfatal(str(error))
+        sys.exit(2)
+    rospy.loginfo("simulating world {!r} ({} shapes), spawn ({:.2f}, {:.2f}, {:.2f}), laser {} rays at {} Hz{}, "
+                  "real_time_factor {}".format(world.name, len(world.primitives), *spawn, config.laser.beams,
+                                                config.laser.rate, " (rolling)" if config.laser.rolling_scan else "",
+                                                config.real_time_factor or "max"))
+    try:
+        SimulatorNode(sim, str(node["odom_frame"]), str(node["world_frame"])).spin()
+    finally:
+        sim.close()

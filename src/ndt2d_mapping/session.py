@@ -1,0 +1,119 @@
+"""A mapping session without ROS: a :class:`Mapper` plus what the tools around it need
+(the robot's path, saving the map file + PNG + map_server export, a summary).
+
+Used by the ``data_handle`` node, ``build_map`` and the in-process experiments, so all
+three write the same files and report the same numbers.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import asdict
+from typing import Any, Dict, List, Optional
+
+import numpy as np
+
+from .mapfile import LoadedMap, load_map, save_map
+from .mapping import Mapper, MappingConfig
+from .occupancy import map_bounds, occupancy_grid_size, render_occupancy, write_map_server
+
+
+class MappingSession:
+    """Build one map: feed scans to :attr:`mapper`, record poses with :meth:`record_pose`."""
+
+    def __init__(self, config: MappingConfig, frame_id: str = "odom", loaded: Optional[LoadedMap] = None):
+        self.config = config
+        self.frame_id = frame_id
+        self.mapper = Mapper(config, loaded.grid if loaded is not None else None)
+        self._path: List[tuple] = []
+        self.loaded_from: Optional[str] = None
+
+    @classmethod
+    def continue_from(cls, path: str, config: MappingConfig, frame_id: str = "odom") -> "MappingSession":
+        """Continue the map saved in ``path`` (same cell_size and cell_update required)."""
+        loaded = load_map(path, expect=config)
+        session = cls(config, loaded.frame_id or frame_id, loaded)
+        session.loaded_from = path
+        return session
+
+    @property
+    def grid(self):
+        return self.mapper.grid
+
+    def record_pose(self, pose, min_step: float = 0.05) -> None:
+        """Remember the robot's path (x, y, yaw), a point every ``min_step`` m."""
+        if self._path and np.hypot(pose[0] - self._path[-1][0], pose[1] - self._path[-1][1]) < min_step:
+            self._path[-1] = tuple(pose)  # keep the newest heading
+            return
+        self._path.append(tuple(float(v) for v in pose))
+
+    @property
+    def path(self) -> np.ndarray:
+        return np.array(self._path, dtype=float).reshape(-1, 3)
+
+    def statistics(self) -> Dict[str, Any]:
+        stats = self.mapper.stats
+        grid = self.grid
+        cells = grid.parameters()
+        bounds = map_bounds(cells, self.config.ellipse_sigma)
+        occupancy_bytes = 0
+        if bounds is not None:
+            width, height = occupancy_grid_size(bounds, 0.05)
+            occupancy_bytes = width * height
+        out = {
+            "cells": len(grid),
+            "cells_drawn": len(cells),
+            "points": grid.points_seen,
+            "scans_received": stats.scans_received,
+            "scans_used": stats.scans_used,
+            "scans_skipped": dict(stats.scans_skipped),
+            "points_refused": stats.points_refused,
+            "map_bytes": grid.nbytes(),
+            "occupancy_grid_bytes_0.05m": occupancy_bytes,
+            "mean_processing_ms": 1000.0 * stats.processing_time / stats.scans_used if stats.scans_used else 0.0,
+        }
+        if bounds is not None:
+            out["extent_m"] = [round(bounds[2] - bounds[0], 2), round(bounds[3] - bounds[1], 2)]
+        return out
+
+    def save(self, path: str, png: bool = True, occupancy: bool = True, title: Optional[str] = None,
+             truth=None) -> Dict[str, str]:
+        """Write the map file (atomically), its PNG and a map_server export beside it.
+
+        Returns {"map": …, "png": …, "occupancy_yaml": …, "occupancy_pgm": …}."""
+        base = os.path.splitext(path)[0]
+        written = {"map": path}
+        stats = self.statistics()
+        save_map(path, self.grid, self.config, self.frame_id, stats)
+        cells = self.grid.parameters()
+        if png:
+            from .viz import save_map_png
+
+            path_xy = self.path[:, :2] if len(self.path) else None
+            pose = self.path[-1] if len(self.path) else None
+            subtitle = "preset {}: {} cells, {} points, {} scans used".format(
+                self.config.preset, stats["cells_drawn"], stats["points"], stats["scans_used"])
+            save_map_png(base + ".png", cells, self.config.ellipse_sigma, pose, path_xy,
+                         title=title or os.path.basename(base), subtitle=subtitle, truth=truth)
+            written["png"] = base + ".png"
+        if occupancy and len(cells):
+            grid = render_occupancy(cells, 0.05, self.config.ellipse_sigma)
+            written["occupancy_pgm"] = write_map_server(grid, base + "_occupancy.yaml")
+            written["occupancy_yaml"] = base + "_occupancy.yaml"
+        return written
+
+    def summary(self) -> str:
+        """A few lines for the terminal: cells, points, scans, bytes against an occupancy grid."""
+        s = self.statistics()
+        skipped = ", ".join("{} {}".format(v, k) for k, v in sorted(s["scans_skipped"].items())) or "none"
+        lines = [
+            "cells: {} ({} drawn), points: {}, scans used: {} of {} (skipped: {})".format(
+                s["cells"], s["cells_drawn"], s["points"], s["scans_used"], s["scans_received"], skipped),
+        ]
+        if s["occupancy_grid_bytes_0.05m"]:
+            ratio = s["occupancy_grid_bytes_0.05m"] / max(1, s["map_bytes"])
+            lines.append("map: {:,} bytes in memory; a 0.05 m occupancy grid of the same {} m x {} m: {:,} bytes "
+                         "({:.1f}x more)".format(s["map_bytes"], s["extent_m"][0], s["extent_m"][1],
+                                                 s["occupancy_grid_bytes_0.05m"], ratio))
+        if s["points_refused"]:
+            lines.append("points refused beyond max_extent: {}".format(s["points_refused"]))
+        return "\n".join(lines)

@@ -1,0 +1,162 @@
+"""Typed, validated configuration of the simulator; defaults live here only.
+
+``config/simulator.yaml`` documents every key; the node reads the parameters once into
+:class:`SimulatorConfig` via :func:`simulator_config_from_dict`, which names the
+parameter at fault in any error.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Dict, Mapping, Tuple
+
+from ..errors import ConfigError
+
+
+@dataclass(frozen=True)
+class LaserConfig:
+    """A spinning 2D laser scanner (defaults: the thesis's Hokuyo in Gazebo)."""
+
+    beams: int = 720                    # rays per revolution, evenly spaced over 360°
+    rate: float = 10.0                  # revolutions per second, Hz
+    range_min: float = 0.10             # m; rays start here, outside the robot's body
+    range_max: float = 30.0             # m
+    range_resolution: float = 0.01      # m; ranges are rounded to multiples of this
+    range_noise_stddev: float = 0.01    # m; Gaussian noise added before rounding
+    rolling_scan: bool = True           # each ray cast at its own moment of the sweep
+    angle_min: float = -math.pi         # rad; direction of the first ray (laser frame)
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """The differential drive controller (like Gazebo's diff drive plugin)."""
+
+    max_linear_speed: float = 1.0             # m/s; |cmd_vel.linear.x| is clamped to it
+    max_angular_speed: float = 2.0            # rad/s; |cmd_vel.angular.z| is clamped to it
+    max_linear_acceleration: float = 1.0      # m/s²
+    max_angular_acceleration: float = 3.0     # rad/s²
+    wheel_torque: float = 5.0                 # N·m, torque limit of each wheel motor
+    cmd_timeout: float = 0.5                  # s without /cmd_vel after which the robot stops
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Wheel odometry errors; all zero with ``ideal_odometry``.
+
+    ``wheel_slip_stddev``: random error of each wheel's travel, m per √m travelled
+    (a random walk: after s metres the error's std dev is wheel_slip_stddev·√s).
+    ``yaw_drift``: systematic heading error, rad per metre travelled (as from wheels of
+    slightly different diameters; positive = counter-clockwise).
+    """
+
+    wheel_slip_stddev: float = 0.002
+    yaw_drift: float = 0.0005
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    physics_rate: float = 240.0               # Hz, physics steps per simulated second
+    odom_rate: float = 50.0                   # Hz, /odom, tf, /joint_states and drive control
+    clock_rate: float = 100.0                 # Hz of sim time at which /clock is published
+    real_time_factor: float = 1.0             # 1 real time, N times faster, 0 as fast as possible
+    ideal_odometry: bool = False              # True: odometry = ground truth integration, no noise
+    seed: int = 0                             # random seed of laser and odometry noise
+    gui: bool = False                         # PyBullet's window instead of DIRECT mode
+    spawn: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y (m), yaw (rad) in the world
+    map_wall_height: float = 1.0              # m, walls extruded from map_server images
+    laser: LaserConfig = field(default_factory=LaserConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+    odometry_noise: OdometryNoise = field(default_factory=OdometryNoise)
+
+    @property
+    def effective_noise(self) -> OdometryNoise:
+        return OdometryNoise(0.0, 0.0) if self.ideal_odometry else self.odometry_noise
+
+
+def _check(name: str, value: Any, kind: type, minimum: float = None, exclusive: bool = False,
+           maximum: float = None) -> Any:
+    if kind is bool:
+        if isinstance(value, str) and value.lower() in ("true", "false"):
+            return value.lower() == "true"
+        if not isinstance(value, bool):
+            raise ConfigError("parameter {!r} must be true or false, got {!r}".format(name, value))
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            if isinstance(value, float) and value.is_integer():
+                value = int(value)
+            else:
+                raise ConfigError("parameter {!r} must be an integer, got {!r}".format(name, value))
+    else:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError("parameter {!r} must be a number, got {!r}".format(name, value))
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError("parameter {!r} must be finite, got {!r}".format(name, value))
+    if minimum is not None and (value <= minimum if exclusive else value < minimum):
+        raise ConfigError("parameter {!r} must be {} {}, got {!r}".format(
+            name, ">" if exclusive else ">=", minimum, value))
+    if maximum is not None and value > maximum:
+        raise ConfigError("parameter {!r} must be <= {}, got {!r}".format(name, maximum, value))
+    return value
+
+
+def _section(cls, values: Mapping[str, Any], prefix: str, limits: Dict[str, tuple]):
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(values) - set(known)
+    if unknown:
+        raise ConfigError("unknown parameter(s) {} (known: {})".format(
+            ", ".join(sorted(prefix + u for u in unknown)), ", ".join(sorted(prefix + k for k in known))))
+    kwargs = {}
+    for name, value in values.items():
+        default = getattr(cls(), name)
+        kind = type(default)
+        lo, excl, hi = limits.get(name, (None, False, None))
+        kwargs[name] = _check(prefix + name, value, kind, lo, excl, hi)
+    return replace(cls(), **kwargs)
+
+
+_LASER_LIMITS = {
+    "beams": (3, False, 100000), "rate": (0.0, True, 1000.0), "range_min": (0.0, False, None),
+    "range_max": (0.0, True, None), "range_resolution": (0.0, False, None),
+    "range_noise_stddev": (0.0, False, None),
+}
+_DRIVE_LIMITS = {name: (0.0, True, None) for name in (
+    "max_linear_speed", "max_angular_speed", "max_linear_acceleration", "max_angular_acceleration",
+    "wheel_torque", "cmd_timeout")}
+_NOISE_LIMITS = {"wheel_slip_stddev": (0.0, False, None), "yaw_drift": (None, False, None)}
+_TOP_LIMITS = {"physics_rate": (0.0, True, 10000.0), "odom_rate": (0.0, True, None),
+               "clock_rate": (0.0, True, None), "real_time_factor": (0.0, False, None),
+               "map_wall_height": (0.0, True, None)}
+
+
+def simulator_config_from_dict(values: Mapping[str, Any]) -> SimulatorConfig:
+    """Build and validate a :class:`SimulatorConfig` from a nested mapping
+    (``laser:``, ``drive:``, ``odometry_noise:`` sections, the rest top level)."""
+    values = dict(values)
+    sections = {}
+    for key, cls, limits in (("laser", LaserConfig, _LASER_LIMITS), ("drive", DriveConfig, _DRIVE_LIMITS),
+                             ("odometry_noise", OdometryNoise, _NOISE_LIMITS)):
+        section = values.pop(key, {}) or {}
+        if not isinstance(section, Mapping):
+            raise ConfigError("parameter {!r} must be a mapping, got {!r}".format(key, section))
+        sections[key] = _section(cls, section, key + "/", limits)
+    spawn = values.pop("spawn", None)
+    config = _section(SimulatorConfig, {k: v for k, v in values.items()}, "", _TOP_LIMITS) if values else SimulatorConfig()
+    if spawn is not None:
+        if not (isinstance(spawn, (list, tuple)) and len(spawn) == 3):
+            raise ConfigError("parameter 'spawn' must be [x, y, yaw], got {!r}".format(spawn))
+        spawn = tuple(_check("spawn", v, float) for v in spawn)
+        config = replace(config, spawn=spawn)
+    config = replace(config, **sections)
+    laser = config.laser
+    if laser.range_max <= laser.range_min:
+        raise ConfigError("parameter 'laser/range_max' ({}) must exceed 'laser/range_min' ({})".format(
+            laser.range_max, laser.range_min))
+    if config.odom_rate > config.physics_rate:
+        raise ConfigError("parameter 'odom_rate' ({}) must not exceed 'physics_rate' ({})".format(
+            config.odom_rate, config.physics_rate))
+    if laser.rate > config.physics_rate:
+        raise ConfigError("parameter 'laser/rate' ({}) must not exceed 'physics_rate' ({})".format(
+            laser.rate, config.physics_rate))
+    return config

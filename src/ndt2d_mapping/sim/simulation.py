@@ -1,0 +1,532 @@
+"""The simulator core: a differential-drive robot with a spinning 2D laser in a static
+world, in PyBullet.  No rospy: the simulator node publishes what :meth:`Simulation.step`
+reports, and the in-process experiments use the very same object.
+
+Frames: ``world`` (the SDF world), ``odom`` (where odometry integrates; it starts at the
+spawn pose, so it coincides with ``world`` while odometry is ideal) and
+``base_footprint``.  Poses are (x, y, yaw) in m and rad.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+from typing import List, Optional, Tuple
+
+import numpy as np
+
+from ..errors import ConfigError
+from .config import SimulatorConfig
+from .robot_description import DriveGeometry, read_drive_geometry, with_root_inertia
+from .static_geometry import tile_meshes
+from .world import PLANE, World
+
+WORLD_GROUP = 0x2   # collision filter group of world geometry; laser rays hit only this
+ROBOT_GROUP = 0x1
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence PyBullet's C-level chatter (build banner, URDF importer warnings)."""
+    try:
+        fd = os.dup(1)
+    except OSError:  # no stdout at all
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+    finally:
+        os.dup2(fd, 1)
+        os.close(fd)
+
+
+def wrap_angle(angle):
+    """Angle(s) wrapped to [-π, π)."""
+    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass
+class Odometry:
+    """Odometry at one instant: pose in ``odom``, twist in ``base_footprint``.
+
+    ``pose_covariance`` / ``twist_covariance``: 6×6 (x, y, z, roll, pitch, yaw) as
+    in nav_msgs/Odometry; unobservable z/roll/pitch get a large variance."""
+
+    stamp: float
+    pose: Tuple[float, float, float]
+    linear: float
+    angular: float
+    pose_covariance: np.ndarray
+    twist_covariance: np.ndarray
+
+
+@dataclass
+class LaserScanData:
+    """One laser revolution, as sensor_msgs/LaserScan needs it.
+
+    ``stamp``: time of the first ray (s).  ``ranges``: (beams,) float32, m; +inf where a
+    ray hit nothing within range_max (REP 117).  ``true_poses``: (beams, 3) ground-truth
+    laser pose (x, y, yaw) in ``world`` when each ray was cast, for scoring and tests.
+    """
+
+    stamp: float
+    angle_min: float
+    angle_increment: float
+    time_increment: float
+    scan_time: float
+    range_min: float
+    range_max: float
+    ranges: np.ndarray
+    true_poses: np.ndarray
+
+
+@dataclass
+class StepOutput:
+    """What became due during one physics step (all at ``time``)."""
+
+    time: float
+    odometry: Optional[Odometry] = None
+    scan: Optional[LaserScanData] = None
+    clock: bool = False
+
+
+def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (x, y, z, w) → (..., 3, 3) rotation matrices."""
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def _yaw_quat(yaw: float) -> List[float]:
+    return [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]
+
+
+class Simulation:
+    """A robot described by URDF in a :class:`World`, stepped at ``physics_rate``.
+
+    Use :meth:`set_command` for /cmd_vel and call :meth:`step` repeatedly; each call
+    advances one physics step and returns what fell due (odometry, a finished scan,
+    a /clock tick).
+    """
+
+    def __init__(self, world: World, urdf_xml: str, config: SimulatorConfig,
+                 spawn: Optional[Tuple[float, float, float]] = None,
+                 geometry: Optional[DriveGeometry] = None):
+        import pybullet  # the simulator core needs it; the mapping core does not
+
+        self._p = pybullet
+        self.world = world
+        self.config = config
+        self.geometry = geometry or read_drive_geometry(urdf_xml)
+        self.spawn = tuple(spawn if spawn is not None else config.spawn)
+        self._rng = np.random.default_rng(config.seed)
+        with _quiet_stdout():
+            self._client = pybullet.connect(pybullet.GUI if config.gui else pybullet.DIRECT)
+        if self._client < 0:
+            raise ConfigError("PyBullet could not connect ({} mode)".format("GUI" if config.gui else "DIRECT"))
+        p = pybullet
+        p.setGravity(0, 0, -9.81, physicsClientId=self._client)
+        p.setTimeStep(1.0 / config.physics_rate, physicsClientId=self._client)
+        p.setPhysicsEngineParameter(numSolverIterations=20, physicsClientId=self._client)
+        self._world_bodies = self._load_world()
+        self._robot = self._load_robot(urdf_xml)
+        self._step_index = 0
+        self._laser_dirs = None
+        self._init_laser()
+        self._init_schedules()
+        self.reset()
+
+    # ------------------------------------------------------------------ loading
+    def _load_world(self) -> List[int]:
+        p, cid = self._p, self._client
+        bodies = []
+        if not any(prim.kind == PLANE for prim in self.world.primitives):
+            bodies.append(p.createMultiBody(0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid),
+                                            physicsClientId=cid))
+        for prim in self.world.primitives:
+            if prim.kind == PLANE:
+                shape = p.createCollisionShape(p.GEOM_PLANE, planeNormal=list(prim.size), physicsClientId=cid)
+                pos = prim.pose[:3, 3].tolist()
+                bodies.append(p.createMultiBody(0, shape, basePosition=pos, physicsClientId=cid))
+        static = [prim for prim in self.world.primitives if prim.static and prim.kind != PLANE]
+        for vertices, faces in tile_meshes(static):
+            shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices.tolist(),
+                                           indices=faces.reshape(-1).tolist(),
+                                           flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid)
+            visual = -1
+            if self.config.gui:
+                visual = p.createVisualShape(p.GEOM_MESH, vertices=vertices.tolist(),
+                                             indices=faces.reshape(-1).tolist(),
+                                             rgbaColor=[0.75, 0.75, 0.72, 1.0], physicsClientId=cid)
+            bodies.append(p.createMultiBody(0, shape, visual, physicsClientId=cid))
+        self._dynamic_bodies = self._load_dynamic()
+        for body in bodies + self._dynamic_bodies:
+            p.setCollisionFilterGroupMask(body, -1, WORLD_GROUP, 0xFFFF, physicsClientId=cid)
+            p.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=cid)
+        return bodies
+
+    def _load_dynamic(self) -> List[int]:
+        """Shapes of non-static models: one movable body per link (≤ 16 shapes each)."""
+        p, cid = self._p, self._client
+        links = {}
+        for prim in self.world.primitives:
+            if not prim.static and prim.kind != PLANE:
+                links.setdefault(prim.body, []).append(prim)
+        bodies = []
+        for name, prims in links.items():
+            if len(prims) > 16:
+                raise ConfigError("{}: link {!r} has {} collisions; a movable link may have at most 16".format(
+                    self.world.source, name, len(prims)))
+            origin = prims[0].pose[:3, 3]
+            kinds = {"box": p.GEOM_BOX, "cylinder": p.GEOM_CYLINDER, "sphere": p.GEOM_SPHERE}
+            kw = dict(shapeTypes=[kinds[q.kind] for q in prims],
+                      halfExtents=[list(np.asarray(q.size) / 2) if q.kind == "box" else [0, 0, 0] for q in prims],
+                      radii=[q.size[0] if q.kind != "box" else 0 for q in prims],
+                      lengths=[q.size[1] if q.kind == "cylinder" else 0 for q in prims],
+                      collisionFramePositions=[(q.pose[:3, 3] - origin).tolist() for q in prims],
+                      collisionFrameOrientations=[_matrix_to_quat(q.pose[:3, :3]) for q in prims])
+            shape = p.createCollisionShapeArray(physicsClientId=cid, **kw)
+            bodies.append(p.createMultiBody(prims[0].mass, shape, basePosition=origin.tolist(), physicsClientId=cid))
+        return bodies
+
+    def _load_robot(self, urdf_xml: str) -> int:
+        p, cid = self._p, self._client
+        handle, path = tempfile.mkstemp(suffix=".urdf", prefix="ndt2d_robot_")
+        try:
+            with os.fdopen(handle, "w") as stream:
+                stream.write(with_root_inertia(urdf_xml))
+            with _quiet_stdout():
+                robot = p.loadURDF(path, [0, 0, 0], flags=(p.URDF_USE_INERTIA_FROM_FILE | p.URDF_MERGE_FIXED_LINKS
+                                          | p.URDF_USE_IMPLICIT_CYLINDER),
+                                   physicsClientId=cid)
+        finally:
+            os.unlink(path)
+        joints = {p.getJointInfo(robot, j, physicsClientId=cid)[1].decode(): j
+                  for j in range(p.getNumJoints(robot, physicsClientId=cid))}
+        g = self.geometry
+        try:
+            self._wheels = [joints[g.left_wheel_joint], joints[g.right_wheel_joint]]
+        except KeyError as exc:
+            raise ConfigError("robot has no wheel joint {}".format(exc)) from None
+        for link in [-1] + list(joints.values()):
+            p.setCollisionFilterGroupMask(robot, link, ROBOT_GROUP, 0xFFFF, physicsClientId=cid)
+        for j in joints.values():  # no default motors: only the wheels are driven
+            p.setJointMotorControl2(robot, j, p.VELOCITY_CONTROL, force=0, physicsClientId=cid)
+        for wheel in self._wheels:
+            p.changeDynamics(robot, wheel, lateralFriction=1.2, rollingFriction=0.0, spinningFriction=0.0,
+                             physicsClientId=cid)
+        # The merged base holds the caster ball: make it frictionless, as a caster is.
+        p.changeDynamics(robot, -1, lateralFriction=0.0, rollingFriction=0.0, spinningFriction=0.0,
+                         physicsClientId=cid)
+        info = p.getDynamicsInfo(robot, -1, physicsClientId=cid)
+        # PyBullet reports the base's centre of mass; keep the URDF root frame's offset.
+        self._root_to_com = (tuple(info[3]), tuple(info[4]))
+        self._com_to_root = p.invertTransform(info[3], info[4])
+        return robot
+
+    # ------------------------------------------------------------------ schedules
+    def _init_schedules(self):
+        rate = self.config.physics_rate
+        self.dt = 1.0 / rate
+        self._odom_period = rate / self.config.odom_rate       # in steps (may be fractional)
+        self._clock_period = rate / self.config.clock_rate
+        self._scan_period = 1.0 / self.config.laser.rate      # s
+
+    def _due(self, period_steps: float, step: int) -> bool:
+        """True at the first step at or after each multiple of ``period_steps``."""
+        return math.floor((step - 1) / period_steps + 1e-9) < math.floor(step / period_steps + 1e-9)
+
+    def _init_laser(self):
+        laser = self.config.laser
+        self.angle_increment = 2 * math.pi / laser.beams
+        angles = laser.angle_min + self.angle_increment * np.arange(laser.beams)
+        self._laser_dirs = np.column_stack([np.cos(angles), np.sin(angles), np.zeros(laser.beams)])
+        self._laser_offset = np.asarray(self.geometry.laser_offset)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def time(self) -> float:
+        """Simulated time (s) since the start."""
+        return self._step_index * self.dt
+
+    def reset(self):
+        """Robot back to its spawn pose, at rest; odometry restarts there.  Time goes on
+        (turning the clock back would break every tf listener)."""
+        p, cid = self._p, self._client
+        x, y, yaw = self.spawn
+        base_pos, base_orn = p.multiplyTransforms([x, y, 0.001], _yaw_quat(yaw), *self._root_to_com)
+        p.resetBasePositionAndOrientation(self._robot, base_pos, base_orn, physicsClientId=cid)
+        p.resetBaseVelocity(self._robot, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        for wheel in self._wheels:
+            p.resetJointState(self._robot, wheel, 0.0, 0.0, physicsClientId=cid)
+        self._command = (0.0, 0.0)
+        self._command_time = -math.inf
+        self._velocity = (0.0, 0.0)       # ramped (v, ω) being executed
+        self._odom_pose = np.array(self.spawn, dtype=float)
+        self._odom_twist = (0.0, 0.0)
+        self._odom_time = self.time
+        self._odom_travel = 0.0
+        self._wheel_angles = self._read_wheels()
+        self._scan = None
+        self._next_scan_time = self.time
+
+    def _read_wheels(self) -> np.ndarray:
+        states = self._p.getJointStates(self._robot, self._wheels, physicsClientId=self._client)
+        return np.array([states[0][0], states[1][0]])
+
+    def _footprint_transform(self) -> Tuple[tuple, tuple]:
+        """(position (3,), quaternion (4,)) of ``base_footprint`` in the world.
+
+        PyBullet reports the base's centre of mass; the URDF root frame sits at a fixed
+        offset from it (kept in ``self._com_to_root``)."""
+        pos, orn = self._p.getBasePositionAndOrientation(self._robot, physicsClientId=self._client)
+        return self._p.multiplyTransforms(pos, orn, self._com_to_root[0], self._com_to_root[1])
+
+    def true_pose(self) -> Tuple[float, float, float]:
+        """Ground-truth (x, y, yaw) of ``base_footprint`` in the world."""
+        position, (qx, qy, qz, qw) = self._footprint_transform()
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        return float(position[0]), float(position[1]), float(yaw)
+
+    def true_twist(self) -> Tuple[float, float]:
+        """Ground-truth forward speed (m/s, in the robot frame) and yaw rate (rad/s)."""
+        lin, ang = self._p.getBaseVelocity(self._robot, physicsClientId=self._client)
+        _, _, yaw = self.true_pose()
+        return float(math.cos(yaw) * lin[0] + math.sin(yaw) * lin[1]), float(ang[2])
+
+    def wheel_states(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Wheel joint angles (rad) and speeds (rad/s), left then right."""
+        states = self._p.getJointStates(self._robot, self._wheels, physicsClientId=self._client)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    # ------------------------------------------------------------------ commands
+    def set_command(self, linear: float, angular: float) -> Tuple[float, float]:
+        """A /cmd_vel: forward speed (m/s) and yaw rate (rad/s), clamped to the drive's
+        limits.  Non-finite values raise ValueError (the node ignores them with a
+        warning).  Returns the clamped command."""
+        if not (math.isfinite(linear) and math.isfinite(angular)):
+            raise ValueError("non-finite command ({}, {})".format(linear, angular))
+        drive = self.config.drive
+        linear = max(-drive.max_linear_speed, min(drive.max_linear_speed, linear))
+        angular = max(-drive.max_angular_speed, min(drive.max_angular_speed, angular))
+        self._command = (linear, angular)
+        self._command_time = self.time
+        return self._command
+
+    def _control(self, dt: float):
+        """Ramp (v, ω) towards the command within the acceleration limits and set the
+        wheel motors' target speeds."""
+        drive = self.config.drive
+        target = self._command if self.time - self._command_time <= drive.cmd_timeout else (0.0, 0.0)
+        v, w = self._velocity
+        dv = max(-drive.max_linear_acceleration * dt, min(drive.max_linear_acceleration * dt, target[0] - v))
+        dw = max(-drive.max_angular_acceleration * dt, min(drive.max_angular_acceleration * dt, target[1] - w))
+        self._velocity = (v + dv, w + dw)
+        v, w = self._velocity
+        g = self.geometry
+        half = g.wheel_separation / 2.0
+        speeds = [(v - w * half) / g.wheel_radius, (v + w * half) / g.wheel_radius]
+        torque = min(drive.wheel_torque, g.wheel_effort_limit) if g.wheel_effort_limit > 0 else drive.wheel_torque
+        self._p.setJointMotorControlArray(self._robot, self._wheels, self._p.VELOCITY_CONTROL,
+                                          targetVelocities=speeds, forces=[torque, torque],
+                                          physicsClientId=self._client)
+
+    # ------------------------------------------------------------------ odometry
+    def _update_odometry(self) -> Odometry:
+        """Integrate the wheel encoders since the last update (exact arcs), with noise."""
+        angles = self._read_wheels()
+        delta = angles - self._wheel_angles
+        self._wheel_angles = angles
+        g = self.geometry
+        travel = delta * g.wheel_radius                        # m, left and right
+        noise = self.config.effective_noise
+        if noise.wheel_slip_stddev > 0:
+            travel = travel + self._rng.normal(0.0, 1.0, 2) * noise.wheel_slip_stddev * np.sqrt(np.abs(travel))
+        ds = float(travel.mean())
+        dyaw = float((travel[1] - travel[0]) / g.wheel_separation) + noise.yaw_drift * abs(ds)
+        x, y, yaw = self._odom_pose
+        if abs(dyaw) < 1e-9:
+            x += ds * math.cos(yaw + dyaw / 2)
+            y += ds * math.sin(yaw + dyaw / 2)
+        else:
+            radius = ds / dyaw
+            x += radius * (math.sin(yaw + dyaw) - math.sin(yaw))
+            y -= radius * (math.cos(yaw + dyaw) - math.cos(yaw))
+        yaw = float(wrap_angle(yaw + dyaw))
+        self._odom_pose = np.array([x, y, yaw])
+        elapsed = self.time - self._odom_time
+        self._odom_time = self.time
+        self._odom_twist = (ds / elapsed, dyaw / elapsed) if elapsed > 0 else (0.0, 0.0)
+        self._odom_travel += abs(ds)
+        return Odometry(self.time, (x, y, yaw), self._odom_twist[0], self._odom_twist[1],
+                        self._pose_covariance(), self._twist_covariance())
+
+    def _pose_covariance(self) -> np.ndarray:
+        noise = self.config.effective_noise
+        s = self._odom_travel
+        slip_var = noise.wheel_slip_stddev ** 2 * s        # per wheel, m²
+        xy_var = max(slip_var / 2.0, 1e-9)
+        yaw_var = max(2.0 * slip_var / self.geometry.wheel_separation ** 2 + (noise.yaw_drift * s) ** 2, 1e-9)
+        cov = np.diag([xy_var, xy_var, 1e6, 1e6, 1e6, yaw_var])
+        return cov
+
+    def _twist_covariance(self) -> np.ndarray:
+        noise = self.config.effective_noise
+        v_var = max((noise.wheel_slip_stddev ** 2) * 0.02, 1e-9)
+        w_var = max(2 * v_var / self.geometry.wheel_separation ** 2, 1e-9)
+        return np.diag([v_var, 1e6, 1e6, 1e6, 1e6, w_var])
+
+    def odometry(self) -> Odometry:
+        """The latest odometry (as of the last odometry update)."""
+        x, y, yaw = self._odom_pose
+        return Odometry(self._odom_time, (x, y, yaw), self._odom_twist[0], self._odom_twist[1],
+                        self._pose_covariance(), self._twist_covariance())
+
+    # ------------------------------------------------------------------ laser
+    def _begin_scan(self):
+        self._scan = {"start": self.time}
+        self._next_scan_time = self.time + self._scan_period
+
+    def _laser_step(self, now) -> Optional["LaserScanData"]:
+        """Advance the laser by the physics step just taken (``now``: base_footprint
+        (position, quaternion)); a finished scan or None.
+
+        A non-rolling scan casts every ray at the instant it starts.  A rolling scan casts
+        ray i from the pose the robot had at start + i·scan_time/beams, interpolated
+        between the physics steps of the sweep; as the world's static geometry does not
+        move, the rays are cast together once the sweep's last moment has passed."""
+        laser = self.config.laser
+        due = self.time + 1e-9 >= self._next_scan_time
+        beams = laser.beams
+        if not laser.rolling_scan:
+            if not due:
+                return None
+            self._begin_scan()
+            rot = _quat_to_matrix(np.asarray(now[1]))
+            self._cast(np.repeat(np.asarray(now[0])[None], beams, 0), np.repeat(rot[None], beams, 0))
+            return self._finish_scan(time_increment=0.0)
+        finished = None
+        scan = self._scan
+        if scan is not None:
+            scan["poses_t"].append(now)
+            dt_ray = self._scan_period / beams
+            if self.time + 1e-9 >= scan["start"] + (beams - 1) * dt_ray:
+                positions = np.array([pose[0] for pose in scan["poses_t"]])
+                quats = np.array([pose[1] for pose in scan["poses_t"]])
+                # Keep consecutive quaternions in one hemisphere so that nlerp is short.
+                signs = np.sign(np.sum(quats[1:] * quats[:-1], axis=1))
+                quats[1:] *= np.cumprod(np.where(signs == 0, 1, signs))[:, None]
+                where = np.arange(beams) * dt_ray / self.dt       # in steps since the start
+                index = np.minimum(np.floor(where + 1e-9).astype(int), len(positions) - 2)
+                alpha = (where - index)[:, None]
+                pos = (1 - alpha) * positions[index] + alpha * positions[index + 1]
+                quat = (1 - alpha) * quats[index] + alpha * quats[index + 1]
+                self._cast(pos, _quat_to_matrix(quat))
+                finished = self._finish_scan(time_increment=dt_ray)
+        if self._scan is None and due:
+            self._begin_scan()
+            self._scan["poses_t"] = [now]
+        return finished
+
+    def _cast(self, positions: np.ndarray, rotations: np.ndarray):
+        """Cast every ray, ray i from base_footprint at positions[i] (beams, 3) with
+        rotations[i] (beams, 3, 3); store ranges (m, +inf on a miss) and laser poses."""
+        laser = self.config.laser
+        dirs = np.einsum("kij,kj->ki", rotations, self._laser_dirs)
+        origins = positions + np.einsum("kij,j->ki", rotations, self._laser_offset)
+        # Rays start at range_min, outside the robot's own body.
+        starts = origins + dirs * laser.range_min
+        ends = origins + dirs * laser.range_max
+        results = self._p.rayTestBatch(starts.tolist(), ends.tolist(), collisionFilterMask=WORLD_GROUP,
+                                       physicsClientId=self._client)
+        hit = np.fromiter((r[0] >= 0 for r in results), dtype=bool, count=len(results))
+        fraction = np.fromiter((r[2] for r in results), dtype=float, count=len(results))
+        ranges = laser.range_min + fraction * (laser.range_max - laser.range_min)
+        if laser.range_noise_stddev > 0:
+            ranges = ranges + self._rng.normal(0.0, laser.range_noise_stddev, len(ranges))
+        if laser.range_resolution > 0:
+            ranges = np.round(ranges / laser.range_resolution) * laser.range_resolution
+        ranges = np.clip(ranges, laser.range_min, laser.range_max)
+        ranges[~hit] = np.inf
+        yaws = np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0])
+        self._scan["ranges"] = ranges.astype(np.float32)
+        self._scan["poses"] = np.column_stack([origins[:, :2], yaws])
+
+    def _finish_scan(self, time_increment: float) -> LaserScanData:
+        laser = self.config.laser
+        scan = self._scan
+        self._scan = None
+        return LaserScanData(stamp=scan["start"], angle_min=laser.angle_min, angle_increment=self.angle_increment,
+                             time_increment=time_increment, scan_time=self._scan_period,
+                             range_min=laser.range_min, range_max=laser.range_max,
+                             ranges=scan["ranges"], true_poses=scan["poses"])
+
+    # ------------------------------------------------------------------ stepping
+    def step(self) -> StepOutput:
+        """Advance one physics step; report the odometry, scan and clock that fell due."""
+        step = self._step_index + 1
+        odom_due = self._due(self._odom_period, step)
+        if odom_due or self._step_index == 0:
+            self._control(self._odom_period * self.dt)
+        self._p.stepSimulation(physicsClientId=self._client)
+        self._step_index = step
+        out = StepOutput(self.time)
+        out.scan = self._laser_step(self._footprint_transform())
+        if odom_due:
+            out.odometry = self._update_odometry()
+        out.clock = self._due(self._clock_period, step) or out.odometry is not None or out.scan is not None
+        return out
+
+    def run(self, seconds: float) -> List[StepOutput]:
+        """Step for ``seconds`` of sim time; the outputs that carried something."""
+        outputs = []
+        for _ in range(int(round(seconds * self.config.physics_rate))):
+            out = self.step()
+            if out.odometry is not None or out.scan is not None:
+                outputs.append(out)
+        return outputs
+
+    def close(self):
+        if self._client is not None and self._client >= 0:
+            try:
+                self._p.disconnect(physicsClientId=self._client)
+            except self._p.error:
+                pass
+            self._client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _yaw_matrix(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _matrix_to_quat(m: np.ndarray) -> List[float]:
+    """3×3 rotation → quaternion [x, y, z, w]."""
+    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    if trace > 0:
+        s = 0.5 / math.sqrt(trace + 1.0)
+        w, x, y, z = 0.25 / s, (m[2, 1] - m[1, 2]) * s, (m[0, 2] - m[2, 0]) * s, (m[1, 0] - m[0, 1]) * s
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        w, x, y, z = (m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        w, x, y, z = (m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        w, x, y, z = (m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s
+    return [float(x), float(y), float(z), float(w)]

@@ -1,0 +1,147 @@
+"""The map window and map pictures (matplotlib): every cell's k·σ ellipse in one
+``EllipseCollection`` (never a patch per cell), the robot's pose and path.
+
+The view starts at 10 m × 10 m around the first pose (as in the thesis) and grows to
+take in every ellipse.  Without a display, use the Agg backend and :meth:`save`.
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+from .ndt import CellArrays
+from .occupancy import map_bounds
+
+INITIAL_VIEW = 10.0  # m, side of the first view (thesis: 10 m × 10 m)
+
+
+def use_backend(show_window: bool) -> str:
+    """Pick a matplotlib backend before pyplot is imported: an interactive one when a
+    window is wanted and a display exists, else Agg.  Returns the backend's name."""
+    import os
+    import matplotlib
+
+    if show_window and os.environ.get("DISPLAY"):
+        for name in ("TkAgg", "QtAgg", "GTK3Agg"):
+            try:
+                matplotlib.use(name, force=True)
+                import matplotlib.pyplot as plt  # noqa: F401 - fails here if the backend cannot work
+                return name
+            except Exception:  # noqa: BLE001 - try the next backend
+                continue
+    matplotlib.use("Agg", force=True)
+    return "Agg"
+
+
+class MapFigure:
+    """A figure showing an NDT map; :meth:`update` redraws it from new cell parameters."""
+
+    def __init__(self, k: float = 3.0, title: str = "NDT map", figsize=(8, 8), dpi: int = 100,
+                 ellipse_color=(0.12, 0.35, 0.75)):
+        import matplotlib.pyplot as plt
+        from matplotlib.collections import EllipseCollection
+
+        self._EllipseCollection = EllipseCollection
+        self.k = k
+        self.figure, self.ax = plt.subplots(figsize=figsize, dpi=dpi)
+        self.ax.set_aspect("equal")
+        self.ax.set_xlabel("x [m]")
+        self.ax.set_ylabel("y [m]")
+        self.ax.grid(True, linewidth=0.3, alpha=0.5)
+        self.title = title
+        self.ax.set_title(title)
+        self.color = ellipse_color
+        self.collection = None
+        self.path_line, = self.ax.plot([], [], "-", color="tab:orange", linewidth=1.0, label="path")
+        self.robot_marker = None
+        self.view: Optional[Tuple[float, float, float, float]] = None
+
+    def _grow_view(self, bounds: Optional[Tuple[float, float, float, float]], centre: Tuple[float, float]):
+        if self.view is None:
+            half = INITIAL_VIEW / 2
+            self.view = (centre[0] - half, centre[1] - half, centre[0] + half, centre[1] + half)
+        if bounds is not None:
+            x0, y0, x1, y1 = self.view
+            self.view = (min(x0, bounds[0]), min(y0, bounds[1]), max(x1, bounds[2]), max(y1, bounds[3]))
+        x0, y0, x1, y1 = self.view
+        self.ax.set_xlim(x0, x1)
+        self.ax.set_ylim(y0, y1)
+
+    def update(self, cells: CellArrays, pose: Optional[Sequence[float]] = None,
+               path: Optional[np.ndarray] = None, subtitle: str = "") -> None:
+        """Redraw: every ellipse, the robot at ``pose`` (x, y, yaw) and ``path`` (P, 2)."""
+        if self.collection is not None:
+            self.collection.remove()
+        offsets, widths, heights, angles = cells.ellipses(self.k)
+        self.collection = self._EllipseCollection(
+            widths, heights, angles, units="xy", offsets=offsets, offset_transform=self.ax.transData,
+            facecolors=(*self.color, 0.25), edgecolors=(*self.color, 0.9), linewidths=0.6)
+        self.ax.add_collection(self.collection)
+        if path is not None and len(path):
+            self.path_line.set_data(path[:, 0], path[:, 1])
+        if self.robot_marker is not None:
+            self.robot_marker.remove()
+            self.robot_marker = None
+        if pose is not None:
+            x, y, yaw = pose
+            self.robot_marker = self.ax.annotate(
+                "", xy=(x + 0.5 * math.cos(yaw), y + 0.5 * math.sin(yaw)), xytext=(x, y),
+                arrowprops=dict(arrowstyle="-|>", color="tab:red", linewidth=1.5))
+        centre = (pose[0], pose[1]) if pose is not None else (
+            tuple(offsets.mean(axis=0)) if len(offsets) else (0.0, 0.0))
+        bounds = map_bounds(cells, self.k, margin=0.5)
+        if path is not None and len(path):
+            pb = (path[:, 0].min() - 0.5, path[:, 1].min() - 0.5, path[:, 0].max() + 0.5, path[:, 1].max() + 0.5)
+            bounds = pb if bounds is None else (min(bounds[0], pb[0]), min(bounds[1], pb[1]),
+                                                max(bounds[2], pb[2]), max(bounds[3], pb[3]))
+        self._grow_view(bounds, centre)
+        self.ax.set_title(self.title + ("\n" + subtitle if subtitle else ""), fontsize=10)
+
+    def draw_truth(self, segments: np.ndarray, circles: np.ndarray = None, color="0.55") -> None:
+        """Draw the true surfaces under the map: (S, 4) segments and (M, 3) circles."""
+        from matplotlib.collections import LineCollection
+
+        if len(segments):
+            self.ax.add_collection(LineCollection(segments.reshape(-1, 2, 2), colors=color, linewidths=0.7, zorder=0))
+        if circles is not None and len(circles):
+            self.ax.add_collection(self._EllipseCollection(
+                2 * circles[:, 2], 2 * circles[:, 2], np.zeros(len(circles)), units="xy", offsets=circles[:, :2],
+                offset_transform=self.ax.transData, facecolors="none", edgecolors=color, linewidths=0.7, zorder=0))
+
+    def draw(self) -> None:
+        """Draw now (interactive backends) without blocking."""
+        self.figure.canvas.draw_idle()
+        self.figure.canvas.flush_events()
+
+    def save(self, path: str) -> None:
+        """Write a PNG atomically."""
+        from .mapfile import atomic_write
+
+        with atomic_write(path, "wb") as stream:
+            self.figure.savefig(stream, format="png", bbox_inches="tight")
+
+    def close(self) -> None:
+        import matplotlib.pyplot as plt
+
+        plt.close(self.figure)
+
+
+def save_map_png(path: str, cells: CellArrays, k: float = 3.0, pose=None, path_xy=None, title: str = "NDT map",
+                 subtitle: str = "", truth=None, size_inches: float = 9.0) -> None:
+    """One-shot picture of a map (with the true surfaces under it when ``truth`` is a
+    ``Footprint``)."""
+    figure = MapFigure(k=k, title=title, figsize=(size_inches, size_inches), dpi=110)
+    try:
+        if truth is not None:
+            figure.draw_truth(truth.segments(), truth.circles)
+        figure.update(cells, pose, path_xy, subtitle)
+        # Fit the view to the map (not the initial 10 m square) for a saved picture.
+        bounds = map_bounds(cells, k, margin=0.5)
+        if bounds is not None:
+            figure.ax.set_xlim(bounds[0], bounds[2])
+            figure.ax.set_ylim(bounds[1], bounds[3])
+        figure.save(path)
+    finally:
+        figure.close()
