@@ -78,9 +78,11 @@
         <geometry><cylinder radius="${wheel_radius}" length="${wheel_width}"/></geometry>
         <material name="wheel_black"/>
       </visual>
+      <!-- A sphere touches the ground in one point right under the axle, so the
+           contact, and the wheel separation, are exact; a flat cylinder's contact
+           wanders across its 3 cm width and makes the robot creep when it turns. -->
       <collision>
-        <origin xyz="0 0 0" rpy="${-pi / 2} 0 0"/>
-        <geometry><cylinder radius="${wheel_radius}" length="${wheel_width}"/></geometry>
+        <geometry><sphere radius="${wheel_radius}"/></geometry>
       </collision>
       <xacro:cylinder_inertial mass="${wheel_mass}" radius="${wheel_radius}" length="${wheel_width}">
         <origin xyz="0 0 0" rpy="${-pi / 2} 0 0"/>

@@ -9,6 +9,7 @@ Format ``ndt2d_map`` version 1 (documented in the README, "Map file format")::
     config: {...}          # the MappingConfig the map was built with (a preset's keys)
     statistics: {...}      # cells, points, scans used and skipped (informative)
     columns: [ix, iy, n, ...]
+    rows: {cells: 2, ...}  # rows of each table below (optional; detects a truncated file)
     cells:                 # one row per cell, in the order of `columns`
     - [ix, iy, n, ...]
 
@@ -82,7 +83,12 @@ def _number(value: float) -> str:
     value = float(value)
     if value.is_integer() and abs(value) < 1e15:
         return str(int(value)) + ".0"
-    return repr(value)
+    text = repr(value)
+    if "e" in text and "." not in text:
+        # YAML 1.1 (PyYAML) reads "1e-05" as a string: its floats need a dot.
+        mantissa, exponent = text.split("e")
+        text = mantissa + ".0e" + exponent
+    return text
 
 
 def _rows(array: np.ndarray, integer_columns: int) -> str:
@@ -118,6 +124,7 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
         "statistics": dict(statistics or {}),
         "columns": COLUMNS[mode],
     }
+    rows_written = {}   # rows per table, so that a truncated file is recognised on loading
     index, n = state["index"], state["n_seen"]
     if mode == "exact":
         sums = state["sums"]
@@ -130,12 +137,14 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
         mean = index * config.ndt.cell_size + mean_rel
         table = np.column_stack([index, n, mean, cov])
         body = "cells:\n" + _rows(table, 3)
+        rows_written["cells"] = len(table)
     else:
         table = np.column_stack([index, n, state["fits"], state["mean"], state["sigma"], state["beta"]])
         body = "cells:\n" + _rows(table, 4)
         pending_index = index[state["pending_slot"]] if len(state["pending_slot"]) else np.zeros((0, 2))
         body += "pending_columns: {}\npending:\n".format(_flow(PENDING_COLUMNS))
         body += _rows(np.column_stack([pending_index, state["pending"]]), 2) if len(state["pending"]) else ""
+        rows_written.update(cells=len(table), pending=len(state["pending"]))
         if mode == "window":
             rows = []
             fits = state["fits"]
@@ -145,6 +154,8 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
                     rows.append(np.column_stack([index[present], np.full(len(present), slot), state["history"][present, slot]]))
             history = np.vstack(rows) if rows else np.zeros((0, 8))
             body += "history_columns: {}\nhistory:\n".format(_flow(HISTORY_COLUMNS)) + _rows(history, 3)
+            rows_written["history"] = len(history)
+    header["rows"] = rows_written
     text = "# NDT map of ndt2d_mapping (format: README, 'Map file format').\n"
     text += yaml.safe_dump(header, sort_keys=False, default_flow_style=None, width=100) + body
     with atomic_write(path) as stream:
@@ -157,13 +168,21 @@ def _flow(items) -> str:
 
 
 def _table(path: str, doc: Dict[str, Any], key: str, columns, required: bool = True) -> np.ndarray:
+    if key not in doc and required:
+        raise MapFileError("{}: missing {!r}".format(path, key))
     rows = doc.get(key)
-    if rows is None:
-        if required:
-            raise MapFileError("{}: missing {!r}".format(path, key))
-        return np.zeros((0, len(columns)))
+    if rows is None:   # absent (optional), or the key with no rows under it (an empty map)
+        rows = []
     if not isinstance(rows, list):
         raise MapFileError("{}: {!r} must be a list of rows".format(path, key))
+    counts = doc.get("rows")   # absent in files written before it was added
+    if counts is not None:
+        if not isinstance(counts, dict):
+            raise MapFileError("{}: 'rows' must map table names to their numbers of rows".format(path))
+        expected = counts.get(key)
+        if expected is not None and expected != len(rows):
+            raise MapFileError("{}: {!r} holds {} rows where the header says {}: the file is truncated "
+                               "(or was edited without updating 'rows')".format(path, key, len(rows), expected))
     for number, row in enumerate(rows):
         if not isinstance(row, list) or len(row) != len(columns):
             raise MapFileError("{}: {} row {} must hold {} numbers ({}), got {!r}".format(
@@ -228,7 +247,11 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     state: Dict[str, np.ndarray] = {"index": index, "n_seen": n}
     if mode == "exact":
         cxx, cxy, cyy = table[:, 5], table[:, 6], table[:, 7]
-        bad = (cxx < -1e-12) | (cyy < -1e-12) | (cxx * cyy - cxy * cxy < -1e-12 * np.maximum(cxx * cyy, 1e-30))
+        # Smallest eigenvalue, with the same absolute tolerance (1e-12 m²) as the variances:
+        # collinear points (a straight wall) give a singular covariance whose computed
+        # determinant is a rounding error of either sign.
+        smallest = (cxx + cyy) / 2.0 - np.hypot((cxx - cyy) / 2.0, cxy)
+        bad = (cxx < -1e-12) | (cyy < -1e-12) | (smallest < -1e-12)
         if bad.any():
             row = int(np.flatnonzero(bad)[0]) + 1
             raise MapFileError("{}: cells row {}: the covariance is not positive semi-definite".format(path, row))

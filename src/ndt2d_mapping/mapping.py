@@ -18,7 +18,7 @@ import yaml
 from .errors import ConfigError
 from .ndt import NDTConfig, NDTGrid
 from .poses import PoseHistory
-from .scan import ScanData, ScanRejected, beam_times, scan_points, validate_scan
+from .scan import NO_VALID_RANGES, ScanData, ScanRejected, beam_times, scan_points, validate_scan
 
 PACKAGE_ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 PRESETS_DIR = os.path.join(PACKAGE_ROOT, "config", "presets")
@@ -193,7 +193,10 @@ class Mapper:
                 self.stats.skip(reason)
                 return reason
         if self.config.max_range != math.inf:
-            valid &= np.asarray(scan.ranges) <= self.config.max_range
+            valid &= np.asarray(scan.ranges, dtype=float) <= self.config.max_range
+            if not valid.any():   # every usable range is beyond max_range: nothing to map
+                self.stats.skip(NO_VALID_RANGES)
+                return NO_VALID_RANGES
         points, _ = scan_points(scan, poses, valid)
         refused_before = self.grid.points_refused
         self.stats.points_used += self.grid.add_points(points)

@@ -32,6 +32,7 @@ perfectly straight wall) still give a drawable, invertible distribution.
 from __future__ import annotations
 
 import math
+import numbers
 from collections import deque
 from dataclasses import dataclass, replace
 from typing import Dict, Iterable, List, Optional, Tuple
@@ -61,6 +62,10 @@ class NDTConfig:
     max_extent: float = 2000.0      # m; points with |x| or |y| beyond it are refused
 
     def validate(self) -> "NDTConfig":
+        for name in ("cell_size", "min_stddev", "max_extent"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise ConfigError("parameter {!r} must be a number, got {!r}".format(name, value))
         if not (self.cell_size > 0 and math.isfinite(self.cell_size)):
             raise ConfigError("parameter 'cell_size' must be a positive number of metres, got {!r}".format(self.cell_size))
         if self.line_fit not in LINE_FITS:
@@ -297,7 +302,6 @@ class NDTGrid:
 
     def __init__(self, config: NDTConfig = NDTConfig()):
         self.config = config.validate()
-        self._inv_size = 1.0 / config.cell_size
         self._count = 0
         capacity = 256
         self._keys = np.empty(capacity, dtype=np.int64)       # by slot
@@ -371,7 +375,7 @@ class NDTGrid:
 
     def keys_of(self, points: np.ndarray) -> np.ndarray:
         """(N,) int64 cell keys of (N, 2) points."""
-        cells = np.floor(points * self._inv_size).astype(np.int64)
+        cells = np.floor(points / self.config.cell_size).astype(np.int64)
         return ((cells[:, 0] + _OFFSET) << _SHIFT) | (cells[:, 1] + _OFFSET)
 
     def slot_of(self, ix: int, iy: int) -> Optional[int]:
@@ -397,7 +401,9 @@ class NDTGrid:
             points = points[ok]
         if not len(points):
             return 0
-        cells = np.floor(points * self._inv_size).astype(np.int64)
+        # floor(p / cell_size), exactly as ReferenceGrid bins (p · (1 / cell_size) rounds
+        # differently on some boundaries, e.g. 0.3 m with 0.1 m cells).
+        cells = np.floor(points / self.config.cell_size).astype(np.int64)
         keys = ((cells[:, 0] + _OFFSET) << _SHIFT) | (cells[:, 1] + _OFFSET)
         # Group the points by cell: one sort, then sums over each run of equal keys.
         order = np.argsort(keys, kind="stable")

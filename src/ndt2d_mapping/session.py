@@ -25,6 +25,7 @@ class MappingSession:
         self.frame_id = frame_id
         self.mapper = Mapper(config, loaded.grid if loaded is not None else None)
         self._path: List[tuple] = []
+        self.pose: Optional[tuple] = None
         self.loaded_from: Optional[str] = None
 
     @classmethod
@@ -41,14 +42,17 @@ class MappingSession:
 
     def record_pose(self, pose, min_step: float = 0.05) -> None:
         """Remember the robot's path (x, y, yaw), a point every ``min_step`` m."""
-        if self._path and np.hypot(pose[0] - self._path[-1][0], pose[1] - self._path[-1][1]) < min_step:
-            self._path[-1] = tuple(pose)  # keep the newest heading
-            return
-        self._path.append(tuple(float(v) for v in pose))
+        self.pose = tuple(float(v) for v in pose)
+        if not self._path or np.hypot(pose[0] - self._path[-1][0], pose[1] - self._path[-1][1]) >= min_step:
+            self._path.append(self.pose)
 
     @property
     def path(self) -> np.ndarray:
-        return np.array(self._path, dtype=float).reshape(-1, 3)
+        """(P, 3) recorded poses, the latest pose last."""
+        points = list(self._path)
+        if self.pose is not None and (not points or points[-1] != self.pose):
+            points.append(self.pose)
+        return np.array(points, dtype=float).reshape(-1, 3)
 
     def statistics(self) -> Dict[str, Any]:
         stats = self.mapper.stats

@@ -5,8 +5,9 @@ Subscribes ``/odom``, publishes ``/cmd_vel`` at ``~rate`` Hz (sim time).  Parame
 ``~route`` (a name in config/routes or a YAML path), ``~linear_speed``,
 ``~angular_speed``, ``~goal_tolerance``, ``~heading_tolerance``, ``~stop_and_scan``,
 ``~stop_duration``, ``~scan_spacing`` (see ``ndt2d_mapping.route.RouteConfig``),
-``~rate`` (20 Hz), ``~start_delay`` (s of sim time before moving, 1.0).  Exits 0 when
-the last waypoint is reached (so a launch file can end with it).
+``~rate`` (20 Hz), ``~start_delay`` (s of sim time before moving, 1.0), ``~exit_when_done``
+(true: exit 0 when the last waypoint is reached, so a launch file can end with it;
+false: stay, e.g. for tests).  Latched ``~finished`` (std_msgs/Bool) turns true at the end.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from dataclasses import fields, replace
 
 import rospy
 from geometry_msgs.msg import Twist
+from std_msgs.msg import Bool
 from nav_msgs.msg import Odometry as OdometryMsg
 
 from ..errors import ConfigError
@@ -36,6 +38,7 @@ def main():
         config = replace(RouteConfig(), **values).validate()
         rate_hz = float(rospy.get_param("~rate", 20.0))
         start_delay = float(rospy.get_param("~start_delay", 1.0))
+        exit_when_done = bool(rospy.get_param("~exit_when_done", True))
         if not rate_hz > 0 or not math.isfinite(rate_hz):
             raise ConfigError("parameter '~rate' must be a positive number, got {!r}".format(rate_hz))
     except ConfigError as error:
@@ -43,6 +46,8 @@ def main():
         sys.exit(2)
     follower = RouteFollower(waypoints, config)
     pub = rospy.Publisher("cmd_vel", Twist, queue_size=1)
+    finished_pub = rospy.Publisher("~finished", Bool, queue_size=1, latch=True)
+    finished_pub.publish(Bool(False))
     lock = threading.Lock()
     latest = {}
 
@@ -77,4 +82,7 @@ def main():
     except rospy.ROSInterruptException:
         return
     pub.publish(Twist())
+    finished_pub.publish(Bool(True))
     rospy.loginfo("route {!r} finished at t={:.1f} s ({} stops)".format(route_name, rospy.Time.now().to_sec(), follower.stops))
+    if not exit_when_done:
+        rospy.spin()

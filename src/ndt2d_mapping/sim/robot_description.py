@@ -106,7 +106,7 @@ def _link_transforms(robot: ET.Element) -> Tuple[str, Dict[str, np.ndarray], Dic
 def read_drive_geometry(urdf_xml: str, left_wheel_joint: str = "left_wheel_joint",
                         right_wheel_joint: str = "right_wheel_joint",
                         laser_frame: str = "laser") -> DriveGeometry:
-    """Wheel radius (the wheel link's collision cylinder), separation (the distance
+    """Wheel radius (the wheel link's collision cylinder or sphere), separation (the distance
     between the wheel joints) and the laser pose, from URDF XML text."""
     try:
         robot = ET.fromstring(urdf_xml)
@@ -126,7 +126,9 @@ def read_drive_geometry(urdf_xml: str, left_wheel_joint: str = "left_wheel_joint
         child = joint.find("child").get("link")
         cylinder = links[child].find("collision/geometry/cylinder")
         if cylinder is None:
-            raise ConfigError("wheel link {!r} needs a cylinder collision geometry".format(child))
+            cylinder = links[child].find("collision/geometry/sphere")
+        if cylinder is None:
+            raise ConfigError("wheel link {!r} needs a cylinder or sphere collision geometry".format(child))
         limit = joint.find("limit")
         effort = float(limit.get("effort")) if limit is not None and limit.get("effort") else 5.0
         wheel_info.append((float(cylinder.get("radius")), poses[child][:3, 3], effort))
