@@ -77,12 +77,13 @@ def test_quantisation_and_noise():
 
 def test_scan_timing_fields():
     with Simulation(box_room(), robot_urdf(), exact_config(rolling_scan=True)) as sim:
-        scans = [o.scan for o in sim.run(1.05) if o.scan is not None]
+        scans = [o.scan for o in sim.run(1.15) if o.scan is not None]
+    # Scans start at multiples of 0.1 s (0.1 ... 1.0) and are published when their sweep ends.
     assert len(scans) == 10
     assert all(s.scan_time == pytest.approx(0.1) for s in scans)
     assert all(s.time_increment == pytest.approx(0.1 / 720) for s in scans)
     stamps = np.array([s.stamp for s in scans])
-    np.testing.assert_allclose(np.diff(stamps), 0.1, atol=1e-9)
+    np.testing.assert_allclose(stamps, 0.1 * np.arange(1, 11), atol=1e-9)
     with Simulation(box_room(), robot_urdf(), exact_config(rolling_scan=False)) as sim:
         scan = first_scan(sim)
     assert scan.time_increment == 0.0 and scan.scan_time == pytest.approx(0.1)

@@ -276,7 +276,7 @@ class Simulation:
         self._odom_travel = 0.0
         self._wheel_angles = self._read_wheels()
         self._scan = None
-        self._next_scan_time = self.time
+        self._next_scan_time = self.time + self._scan_period
 
     def _read_wheels(self) -> np.ndarray:
         states = self._p.getJointStates(self._robot, self._wheels, physicsClientId=self._client)
@@ -393,7 +393,9 @@ class Simulation:
     # ------------------------------------------------------------------ laser
     def _begin_scan(self):
         self._scan = {"start": self.time}
-        self._next_scan_time = self.time + self._scan_period
+        # On the schedule, not from this start: scans begin at multiples of the period.
+        while self._next_scan_time <= self.time + 1e-9:
+            self._next_scan_time += self._scan_period
 
     def _laser_step(self, now) -> Optional["LaserScanData"]:
         """Advance the laser by the physics step just taken (``now``: base_footprint

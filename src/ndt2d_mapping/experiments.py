@@ -1,0 +1,149 @@
+"""The thesis's experiments, in-process: the very same simulator, route follower and
+mapping code as the nodes, stepped in one loop without a ROS master (deterministic,
+faster than real time), then scored against the world's true surfaces.
+
+What reaches the mapper mirrors the ROS pipeline: scans as the simulator publishes
+them; laser poses per ray interpolated from the 50 Hz odometry (as the data_handle
+node does from tf) or, for ``pose_source: odom``, the odometry of the tick the scan
+was published; gating from the odometry history; route commands at 20 Hz.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable, Dict, List, Optional
+
+import numpy as np
+
+from .mapping import MappingConfig, compose, load_preset, ray_poses
+from .metrics import GroundTruthScores, score_against_truth, visible_surface_samples
+from .poses import PoseHistory
+from .route import RouteConfig, RouteFollower, load_route, route_length
+from .scan import ScanData
+from .session import MappingSession
+from .sim.config import SimulatorConfig
+from .sim.raycast import RayCaster, subsample_path
+from .sim.robot_description import process_xacro, read_drive_geometry
+from .sim.simulation import Simulation
+from .sim.worlds import resolve_world
+
+PRESETS = ("thesis_unconstrained", "thesis_constrained", "thesis_stationary", "default")
+WORLDS = ("obstacles", "rooms", "willow_garage")
+CONTROL_RATE = 20.0   # Hz, as drive_route
+
+
+def stops_for(preset: str) -> bool:
+    """The thesis's protocol: stop-and-scan for the stationary preset, continuous motion
+    (with real turns) for the others."""
+    return preset == "thesis_stationary"
+
+
+@dataclass
+class RunResult:
+    world: str
+    preset: str
+    stop_and_scan: bool
+    route_time: float                 # s of sim time to drive the route (mapping time)
+    finished: bool
+    scores: GroundTruthScores
+    session: MappingSession
+    true_path: np.ndarray             # (P, 3) ground-truth poses along the route
+    wall_time: float                  # s the run took
+    stats: Dict[str, object] = field(default_factory=dict)
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.route_time / self.wall_time if self.wall_time else math.nan
+
+
+def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 0, stop_and_scan: Optional[bool] = None,
+                sim_config: Optional[SimulatorConfig] = None, route_config: Optional[RouteConfig] = None,
+                max_sim_time: float = 3600.0, max_waypoints: Optional[int] = None,
+                progress: Optional[Callable[[float], None]] = None) -> RunResult:
+    """Drive ``route`` (default: the world's) through ``world`` and map it with ``preset``
+    (a name, a path or a MappingConfig).  ``sim_config`` defaults to the simulator's
+    defaults with ideal odometry (the thesis's Gazebo odometry was ideal) and ``seed``."""
+    started = time.perf_counter()
+    config: MappingConfig = preset if isinstance(preset, MappingConfig) else load_preset(preset)
+    name = config.preset
+    stop_and_scan = stops_for(name) if stop_and_scan is None else stop_and_scan
+    world_obj, spawn = resolve_world(world)
+    _, waypoints = load_route(route or world)
+    if max_waypoints is not None:
+        waypoints = waypoints[:max_waypoints]
+    sim_config = sim_config or replace(SimulatorConfig(), ideal_odometry=True, seed=seed)
+    sim_config = replace(sim_config, real_time_factor=0.0)
+    urdf = process_xacro()
+    geometry = read_drive_geometry(urdf)
+    laser_offset = (geometry.laser_offset[0], geometry.laser_offset[1], 0.0)
+    follower = RouteFollower(waypoints, replace(route_config or RouteConfig(), stop_and_scan=stop_and_scan))
+    session = MappingSession(config, "odom")
+    history = PoseHistory(max_age=5.0)
+    true_path: List[tuple] = []
+    total = route_length(waypoints)
+    with Simulation(world_obj, urdf, sim_config, spawn=spawn, geometry=geometry) as sim:
+        control_every = max(1, int(round(sim_config.physics_rate / CONTROL_RATE)))
+        latest = None
+        waiting = []
+        finish_time = None
+        step = 0
+        while sim.time < max_sim_time:
+            step += 1
+            out = sim.step()
+            if out.odometry is not None:
+                odom = out.odometry
+                latest = odom
+                history.append(odom.stamp, odom.pose, (odom.linear, odom.angular))
+            if step % control_every == 0 and latest is not None:
+                if sim.time > 1.0:   # as drive_route: a moment for the mapper to start
+                    sim.set_command(*follower.command(sim.time, latest.pose))
+                true_path.append(sim.true_pose())
+                if progress is not None and step % (control_every * 20) == 0:
+                    progress(min(1.0, follower.index / max(1, len(follower.targets))))
+            if out.scan is not None:
+                waiting.append(out.scan)
+            # As the node waits for tf, a scan waits until odometry covers its last ray.
+            while waiting and latest is not None and latest.stamp + 1e-9 >= waiting[0].stamp + \
+                    waiting[0].time_increment * (len(waiting[0].ranges) - 1):
+                _integrate(session, config, waiting.pop(0), history, latest, laser_offset)
+            if follower.done:
+                if finish_time is None:
+                    finish_time = sim.time
+                elif sim.time >= finish_time + 1.0:
+                    break
+        route_time = finish_time if finish_time is not None else sim.time
+    path = np.array(true_path).reshape(-1, 3)
+    scores = score_world(session, world_obj, path, geometry.laser_offset[2])
+    return RunResult(world, name, stop_and_scan, route_time, finish_time is not None, scores, session, path,
+                     time.perf_counter() - started, session.statistics())
+
+
+def _integrate(session, config: MappingConfig, scan_data, history: PoseHistory, latest, laser_offset) -> None:
+    scan = ScanData(stamp=scan_data.stamp, ranges=scan_data.ranges.astype(float), angle_min=scan_data.angle_min,
+                    angle_max=scan_data.angle_min + scan_data.angle_increment * (len(scan_data.ranges) - 1),
+                    angle_increment=scan_data.angle_increment, time_increment=scan_data.time_increment,
+                    scan_time=scan_data.scan_time, range_min=scan_data.range_min, range_max=scan_data.range_max,
+                    frame_id="laser")
+    if config.pose_source == "tf":
+        poses = compose(ray_poses(scan, history), laser_offset)
+    else:
+        poses = compose(np.asarray(latest.pose, dtype=float), laser_offset)
+    last = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
+    motion = history.max_speeds(scan.stamp, last) if config.gating != "none" else None
+    session.mapper.integrate(scan, poses, motion)
+    session.record_pose(poses if np.ndim(poses) == 1 else poses[-1])
+
+
+def score_world(session: MappingSession, world, true_path: np.ndarray, laser_height: float,
+                pose_spacing: float = 0.5) -> GroundTruthScores:
+    """Score a session's map against ``world``: coverage from ray casts at the true
+    poses every ``pose_spacing`` m of the path."""
+    footprint = world.footprint(laser_height)
+    poses = subsample_path(true_path, pose_spacing) if len(true_path) else np.zeros((0, 3))
+    with RayCaster(world) as caster:
+        hits = caster.cast(poses[:, :2], laser_height) if len(poses) else np.zeros((0, 2))
+    visible = visible_surface_samples(hits)
+    cells = session.grid.parameters()
+    return score_against_truth(cells, session.config.ndt.cell_size, footprint, visible, session.grid.nbytes(),
+                               session.config.ellipse_sigma)
