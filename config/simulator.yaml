@@ -21,6 +21,10 @@ real_time_factor: 1.0
 seed: 0
 # true: no added odometry noise (odometry still comes from the wheel encoders) (default false).
 ideal_odometry: false
+# encoders: integrate the wheel encoders (default; small physical errors plus the noise
+# below) | world: report the true pose, as Gazebo's diff drive plugin with
+# odometrySource world (what the thesis's maps were built with).
+odometry_source: encoders
 odometry_noise:
   # Random error of each wheel's travel, m per sqrt(m) travelled (default 0.002):
   # after s metres its standard deviation is wheel_slip_stddev * sqrt(s).

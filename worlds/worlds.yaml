@@ -22,5 +22,5 @@ rooms:
 
 willow_garage:
   file: willow_garage.world
-  spawn: [0.0, 0.0, 0.0]
+  spawn: [13.0, 21.5, 3.141593]
   description: Simplified hand-drawn floor plan of the Willow Garage office (54 m x 59 m) with corridors, rooms and two big open areas.

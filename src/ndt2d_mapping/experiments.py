@@ -63,7 +63,8 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
                 progress: Optional[Callable[[float], None]] = None) -> RunResult:
     """Drive ``route`` (default: the world's) through ``world`` and map it with ``preset``
     (a name, a path or a MappingConfig).  ``sim_config`` defaults to the simulator's
-    defaults with ideal odometry (the thesis's Gazebo odometry was ideal) and ``seed``."""
+    defaults with ``odometry_source: world`` (the thesis's Gazebo diff drive reported the
+    true pose) and ``seed``."""
     started = time.perf_counter()
     config: MappingConfig = preset if isinstance(preset, MappingConfig) else load_preset(preset)
     name = config.preset
@@ -72,7 +73,7 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
     _, waypoints = load_route(route or world)
     if max_waypoints is not None:
         waypoints = waypoints[:max_waypoints]
-    sim_config = sim_config or replace(SimulatorConfig(), ideal_odometry=True, seed=seed)
+    sim_config = sim_config or replace(SimulatorConfig(), odometry_source="world", seed=seed)
     sim_config = replace(sim_config, real_time_factor=0.0)
     urdf = process_xacro()
     geometry = read_drive_geometry(urdf)

@@ -63,6 +63,11 @@ def atomic_write(path: str, mode: str = "w"):
     os.makedirs(folder, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
     try:
+        # mkstemp makes the file private (0600); give it the target's mode, or rw-r--r--.
+        try:
+            os.chmod(temporary, os.stat(path).st_mode & 0o777)
+        except OSError:
+            os.chmod(temporary, 0o644)
         with os.fdopen(handle, mode) as stream:
             yield stream
             stream.flush()
@@ -262,7 +267,11 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
                                          k * cyy + n * mean_rel[:, 1] ** 2])
         state["fits"] = np.zeros(len(n), dtype=np.int64)
     else:
-        state["fits"] = table[:, 3].astype(np.int64)
+        fits = table[:, 3]
+        if (fits < 0).any() or not np.array_equal(fits, np.round(fits)):
+            row = int(np.flatnonzero((fits < 0) | (fits != np.round(fits)))[0]) + 1
+            raise MapFileError("{}: cells row {}: fits must be a non-negative integer".format(path, row))
+        state["fits"] = fits.astype(np.int64)
         state["mean"] = mean
         state["sigma"] = table[:, [6, 7]]
         state["beta"] = table[:, 8]

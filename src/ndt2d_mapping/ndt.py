@@ -81,8 +81,9 @@ class NDTConfig:
                               "got {!r}".format(self.min_points))
         if isinstance(self.window_size, bool) or not isinstance(self.window_size, int) or self.window_size < 1:
             raise ConfigError("parameter 'window_size' must be an integer >= 1, got {!r}".format(self.window_size))
-        if not (self.min_stddev >= 0 and math.isfinite(self.min_stddev)):
-            raise ConfigError("parameter 'min_stddev' must be >= 0, got {!r}".format(self.min_stddev))
+        if not (self.min_stddev > 0 and math.isfinite(self.min_stddev)):
+            raise ConfigError("parameter 'min_stddev' must be > 0 m (the floor keeps every cell's covariance "
+                              "invertible, e.g. for collinear points), got {!r}".format(self.min_stddev))
         if not (self.max_extent > 0):
             raise ConfigError("parameter 'max_extent' must be positive, got {!r}".format(self.max_extent))
         if self.max_extent / self.cell_size >= _OFFSET:

@@ -59,7 +59,8 @@ class SimulatorConfig:
     odom_rate: float = 50.0                   # Hz, /odom, tf, /joint_states and drive control
     clock_rate: float = 100.0                 # Hz of sim time at which /clock is published
     real_time_factor: float = 1.0             # 1 real time, N times faster, 0 as fast as possible
-    ideal_odometry: bool = False              # True: odometry = ground truth integration, no noise
+    ideal_odometry: bool = False              # True: no added odometry noise (encoders still integrate)
+    odometry_source: str = "encoders"         # encoders | world (the true pose, as Gazebo's odometrySource world)
     seed: int = 0                             # random seed of laser and odometry noise
     gui: bool = False                         # PyBullet's window instead of DIRECT mode
     spawn: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y (m), yaw (rad) in the world
@@ -70,7 +71,8 @@ class SimulatorConfig:
 
     @property
     def effective_noise(self) -> OdometryNoise:
-        return OdometryNoise(0.0, 0.0) if self.ideal_odometry else self.odometry_noise
+        perfect = self.ideal_odometry or self.odometry_source == "world"
+        return OdometryNoise(0.0, 0.0) if perfect else self.odometry_noise
 
 
 def _check(name: str, value: Any, kind: type, minimum: float = None, exclusive: bool = False,
@@ -150,6 +152,9 @@ def simulator_config_from_dict(values: Mapping[str, Any]) -> SimulatorConfig:
         config = replace(config, spawn=spawn)
     config = replace(config, **sections)
     laser = config.laser
+    if config.odometry_source not in ("encoders", "world"):
+        raise ConfigError("parameter 'odometry_source' must be 'encoders' or 'world', got {!r}".format(
+            config.odometry_source))
     if laser.range_max <= laser.range_min:
         raise ConfigError("parameter 'laser/range_max' ({}) must exceed 'laser/range_min' ({})".format(
             laser.range_max, laser.range_min))

@@ -342,6 +342,8 @@ class Simulation:
     # ------------------------------------------------------------------ odometry
     def _update_odometry(self) -> Odometry:
         """Integrate the wheel encoders since the last update (exact arcs), with noise."""
+        if self.config.odometry_source == "world":
+            return self._world_odometry()
         angles = self._read_wheels()
         delta = angles - self._wheel_angles
         self._wheel_angles = angles
@@ -367,6 +369,16 @@ class Simulation:
         self._odom_twist = (ds / elapsed, dyaw / elapsed) if elapsed > 0 else (0.0, 0.0)
         self._odom_travel += abs(ds)
         return Odometry(self.time, (x, y, yaw), self._odom_twist[0], self._odom_twist[1],
+                        self._pose_covariance(), self._twist_covariance())
+
+    def _world_odometry(self) -> Odometry:
+        """Odometry that is the ground truth (Gazebo's diff drive with odometrySource world)."""
+        pose = self.true_pose()
+        self._odom_travel += float(np.hypot(pose[0] - self._odom_pose[0], pose[1] - self._odom_pose[1]))
+        self._odom_pose = np.array(pose)
+        self._odom_time = self.time
+        self._odom_twist = self.true_twist()
+        return Odometry(self.time, pose, self._odom_twist[0], self._odom_twist[1],
                         self._pose_covariance(), self._twist_covariance())
 
     def _pose_covariance(self) -> np.ndarray:

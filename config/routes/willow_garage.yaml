@@ -1,0 +1,38 @@
+# Mapping loop through the Willow Garage office (about 260 m): west corridor, north corridors, top open area, east corridors, lab, bottom open area; waypoints in the world frame, metres.
+world: willow_garage
+waypoints:
+  - [13.0, 21.5]    # start at the spawn pose (main corridor, west part, facing west)
+  - [10.45, 21.5]   # west junction
+  - [7.35, 22.8]    # foot of the west corridor
+  - [7.35, 46.75]   # up the west corridor to the north-west corridor
+  - [15.45, 46.75]  # east along the north-west corridor
+  - [15.45, 35.75]   # down corridor C3
+  - [17.3, 35.75]    # east along corridor C4
+  - [17.3, 44.0]    # north through the left open area
+  - [17.15, 46.3]   # out of the left open area
+  - [17.1, 47.9]    # foot of the diagonal corridor
+  - [19.6, 51.2]    # up the diagonal corridor
+  - [41.0, 51.2]    # east along the north corridor
+  - [41.0, 45.9]    # down the north-east corridor
+  - [35.5, 45.9]    # west through the doorway into the top open area
+  - [30.3, 47.8]    # top open area, north part
+  - [26.4, 47.0]    # top open area, north-west corner
+  - [26.3, 38.2]    # down the west side of the top open area
+  - [31.4, 37.6]    # to the opening above corridor C7
+  - [31.6, 35.75]    # junction of C4, C7 and C8
+  - [43.35, 35.75]   # east along corridor C8
+  - [43.35, 20.6]   # down the east corridor
+  - [44.3, 18.4]    # across the atrium
+  - [44.3, 4.0]     # down the south part of the east corridor
+  - [37.5, 4.0]     # west through the lab
+  - [37.5, 11.1]    # north in the lab
+  - [32.75, 11.1]   # west out of the lab into corridor C10
+  - [32.75, 15.0]   # up C10
+  - [21.2, 15.0]    # west across the bottom open area
+  - [21.2, 21.5]    # north to the main corridor
+  - [31.6, 21.5]    # east along the main corridor to the foot of C7
+  - [31.6, 35.75]    # up corridor C7
+  - [16.1, 35.75]    # west along corridor C4
+  - [16.1, 33.0]    # through the doorway into the big room 2F
+  - [13.0, 27.5]    # across the big room to the lobby
+  - [13.0, 21.5]    # back to the start

@@ -1,0 +1,194 @@
+"""CARMEN logs (Radish datasets): FLASER laser scans and ODOM odometry, plain or gzipped.
+
+Lines (whitespace separated, one message each)::
+
+    FLASER n r_1 … r_n x y theta odom_x odom_y odom_theta ipc_timestamp hostname logger_timestamp
+    ODOM x y theta tv rv accel ipc_timestamp hostname logger_timestamp
+    PARAM name value ipc_timestamp hostname logger_timestamp
+
+``#`` comments and PARAM lines are read for the laser's settings; other message types
+(RLASER, NEFF, ROBOTLASER1, …) are skipped and counted.  A malformed line raises
+:class:`LogFormatError` with its line number, unless ``keep_partial`` is set, in which
+case reading stops there and the scans before it are kept.
+"""
+from __future__ import annotations
+
+import gzip
+import math
+from dataclasses import dataclass, field
+from typing import Dict, Iterator, List, Optional, Tuple
+
+import numpy as np
+
+from .errors import LogFormatError
+from .scan import ScanData
+
+
+@dataclass
+class LaserGeometry:
+    """How FLASER beams are laid out: centred on the robot's heading, ``fov`` wide
+    (default π), beam i at −fov/2 + i·fov/(n−1) unless ``angle_increment`` is given."""
+
+    fov: float = math.pi
+    angle_increment: Optional[float] = None
+    range_max: float = 81.0        # m; readings at or beyond it mean "no return"
+    range_min: float = 0.01        # m; zero readings are invalid
+
+    def layout(self, beams: int) -> Tuple[float, float]:
+        """(angle_min, angle_increment) for ``beams`` readings."""
+        increment = self.angle_increment if self.angle_increment else self.fov / max(1, beams - 1)
+        return -increment * (beams - 1) / 2.0, increment
+
+
+@dataclass
+class CarmenScan:
+    """One FLASER: the scan, the logged (corrected) pose and the odometry pose (x, y, θ)."""
+
+    scan: ScanData
+    pose: Tuple[float, float, float]
+    odom_pose: Tuple[float, float, float]
+    line: int
+
+
+@dataclass
+class CarmenOdom:
+    stamp: float
+    pose: Tuple[float, float, float]
+    linear: float
+    angular: float
+    line: int
+
+
+@dataclass
+class CarmenLog:
+    """What reading a log found: its PARAMs, counts, and the error that stopped it."""
+
+    params: Dict[str, str] = field(default_factory=dict)
+    skipped: Dict[str, int] = field(default_factory=dict)
+    lines: int = 0
+    error: Optional[str] = None
+
+
+def open_log(path: str):
+    """A text stream of a plain or gzipped log."""
+    with open(path, "rb") as probe:
+        magic = probe.read(2)
+    if magic == b"\x1f\x8b":
+        return gzip.open(path, "rt", errors="replace")
+    return open(path, "r", errors="replace")
+
+
+def geometry_from_params(params: Dict[str, str]) -> LaserGeometry:
+    """Laser settings from a log's PARAM lines: the field of view
+    (laser_front_laser_fov, rad) and the no-return range (robot_front_laser_max, m)."""
+    g = LaserGeometry()
+    try:
+        fov = float(params.get("laser_front_laser_fov", g.fov))
+        range_max = float(params.get("robot_front_laser_max", g.range_max))
+    except ValueError:
+        return g
+    return LaserGeometry(fov, None, range_max, g.range_min)
+
+
+def read_carmen(path: str, geometry: Optional[LaserGeometry] = None, keep_partial: bool = False,
+                log: Optional[CarmenLog] = None) -> Iterator[object]:
+    """Yield :class:`CarmenScan` and :class:`CarmenOdom` records in file order.
+
+    ``log`` (optional) collects the PARAMs, skipped message types and a stopping error.
+    The laser geometry is taken from the PARAMs seen before the first scan unless
+    ``geometry`` is given.
+    """
+    log = log if log is not None else CarmenLog()
+    layouts: Dict[int, Tuple[float, float]] = {}
+    g = geometry
+    try:
+        stream = open_log(path)
+    except OSError as exc:
+        raise LogFormatError("{}: cannot open: {}".format(path, exc)) from None
+    with stream:
+        number = 0
+        try:
+            for number, line in enumerate(stream, 1):
+                log.lines = number
+                if not line.strip() or line.startswith("#"):
+                    continue
+                kind, _, rest = line.partition(" ")
+                if kind == "FLASER":
+                    if g is None:
+                        g = geometry_from_params(log.params)
+                    yield _flaser(path, number, rest, g, layouts)
+                elif kind == "ODOM":
+                    yield _odom(path, number, rest)
+                elif kind == "PARAM":
+                    parts = rest.split()
+                    if len(parts) >= 2:
+                        log.params[parts[0]] = parts[1]
+                else:
+                    log.skipped[kind] = log.skipped.get(kind, 0) + 1
+        except LogFormatError as exc:
+            if not keep_partial:
+                raise
+            log.error = str(exc)
+        except (EOFError, OSError, gzip.BadGzipFile) as exc:  # a truncated or corrupt gzip stream
+            message = "{}: the file is truncated or corrupt after line {}: {}".format(path, number, exc)
+            if not keep_partial:
+                raise LogFormatError(message) from None
+            log.error = message
+
+
+def _fields(path: str, number: int, parts: List[str], count: int, what: str) -> List[float]:
+    if len(parts) < count:
+        raise LogFormatError("{}: line {}: {} needs {} fields, got {}".format(path, number, what, count, len(parts)))
+    try:
+        return [float(v) for v in parts[:count]]
+    except ValueError:
+        bad = next(v for v in parts[:count] if not _is_float(v))
+        raise LogFormatError("{}: line {}: {}: {!r} is not a number".format(path, number, what, bad)) from None
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> CarmenScan:
+    parts = rest.split()
+    try:
+        beams = int(parts[0])
+    except (ValueError, IndexError):
+        raise LogFormatError("{}: line {}: FLASER: the beam count {!r} is not an integer".format(
+            path, number, parts[0] if parts else "")) from None
+    if beams < 1 or len(parts) < beams + 8:
+        raise LogFormatError("{}: line {}: FLASER with {} beams needs {} fields after the count, got {} "
+                             "(truncated line?)".format(path, number, beams, beams + 8, len(parts) - 1))
+    try:
+        ranges = np.array(parts[1:beams + 1], dtype=float)
+    except ValueError:
+        bad = next(v for v in parts[1:beams + 1] if not _is_float(v))
+        raise LogFormatError("{}: line {}: FLASER range {!r} is not a number".format(path, number, bad)) from None
+    x, y, theta, ox, oy, otheta, stamp = _fields(path, number, parts[beams + 1:beams + 8], 7, "FLASER pose")
+    layout = layouts.get(beams)
+    if layout is None:
+        layout = layouts[beams] = g.layout(beams)
+    angle_min, increment = layout
+    ranges[ranges >= g.range_max] = np.inf
+    scan = ScanData(stamp=stamp, ranges=ranges, angle_min=angle_min, angle_max=angle_min + increment * (beams - 1),
+                    angle_increment=increment, time_increment=0.0, scan_time=0.0, range_min=g.range_min,
+                    range_max=g.range_max, frame_id="laser")
+    return CarmenScan(scan, (x, y, theta), (ox, oy, otheta), number)
+
+
+def _odom(path: str, number: int, rest: str) -> CarmenOdom:
+    x, y, theta, tv, rv, _accel, stamp = _fields(path, number, rest.split(), 7, "ODOM")
+    return CarmenOdom(stamp, (x, y, theta), tv, rv, number)
+
+
+def laser_offset_from_params(params: Dict[str, str]) -> float:
+    """The front laser's forward offset on the robot (PARAM robot_frontlaser_offset, m)."""
+    try:
+        return float(params.get("robot_frontlaser_offset", 0.0))
+    except ValueError:
+        return 0.0

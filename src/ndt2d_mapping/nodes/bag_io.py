@@ -1,0 +1,200 @@
+"""Rosbags in and out (rosbag and message types: this is ROS-side code).
+
+* :func:`bag_records` - (scan, laser poses) from any sensor_msgs/LaserScan topic, with
+  poses from tf (any fixed frame → the scan's frame) or from nav_msgs/Odometry;
+* :func:`carmen_to_bag` - a CARMEN log as a bag with LaserScan, Odometry, /tf and
+  /tf_static, to replay with ``rosbag play --clock`` through the data_handle node.
+"""
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass, field
+from typing import Dict, Iterator, Optional, Tuple
+
+import numpy as np
+import rosbag
+import rospy
+from nav_msgs.msg import Odometry as OdometryMsg
+from sensor_msgs.msg import LaserScan
+from tf2_msgs.msg import TFMessage
+
+from ..carmen import CarmenLog, CarmenOdom, CarmenScan, LaserGeometry, laser_offset_from_params, read_carmen
+from ..errors import LogFormatError
+from ..mapping import compose, ray_poses
+from ..poses import PoseHistory, PoseOutOfRange
+from . import conversions
+
+LASER_TYPE = "sensor_msgs/LaserScan"
+ODOM_TYPE = "nav_msgs/Odometry"
+TF_TYPE = "tf2_msgs/TFMessage"
+
+
+@dataclass
+class BagLog:
+    skipped: Dict[str, int] = field(default_factory=dict)   # by message type (topics not used)
+    no_pose: int = 0
+    messages: int = 0
+    error: Optional[str] = None
+
+
+def _open(path: str, keep_partial: bool, log: BagLog) -> rosbag.Bag:
+    try:
+        return rosbag.Bag(path, "r")
+    except rosbag.ROSBagUnindexedException:
+        if not keep_partial:
+            raise LogFormatError("{}: the bag is not indexed (a recording that was cut off?); run `rosbag reindex "
+                                 "{}`, or pass --keep-partial to map what can be read".format(path, path)) from None
+        log.error = "{}: not indexed; read what was there".format(path)
+        return rosbag.Bag(path, "r", allow_unindexed=True)
+    except (rosbag.ROSBagException, OSError, ValueError, KeyError) as exc:
+        raise LogFormatError("{}: not a readable rosbag: {}".format(path, exc)) from None
+
+
+def _messages(bag: rosbag.Bag, path: str, topics, keep_partial: bool, log: BagLog):
+    number = 0
+    try:
+        for number, (topic, msg, t) in enumerate(bag.read_messages(topics=topics), 1):
+            yield topic, msg, t
+    except (rosbag.ROSBagException, EOFError, OSError, ValueError, struct.error) as exc:
+        message = "{}: corrupt after message {}: {}".format(path, number, exc)
+        if not keep_partial:
+            raise LogFormatError(message) from None
+        log.error = message
+
+
+def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str] = None,
+                fixed_frame: str = "odom", keep_partial: bool = False,
+                log: Optional[BagLog] = None) -> Iterator[Tuple[object, np.ndarray]]:
+    """(ScanData, laser poses per beam) of every scan on ``topic`` (default: the bag's
+    only or first LaserScan topic).  Poses: from /tf and /tf_static (``fixed_frame`` →
+    the scan's frame) when the bag has them, else from ``odom_topic`` (default: the
+    first Odometry topic) plus the laser's mounting from /tf_static if present."""
+    import tf2_py
+
+    log = log if log is not None else BagLog()
+    bag = _open(path, keep_partial, log)
+    with bag:
+        info = bag.get_type_and_topic_info()
+        by_type: Dict[str, list] = {}
+        for name, topic_info in info.topics.items():
+            by_type.setdefault(topic_info.msg_type, []).append(name)
+            log.messages += topic_info.message_count
+        lasers = sorted(by_type.get(LASER_TYPE, []))
+        if topic is None:
+            if not lasers:
+                raise LogFormatError("{}: no sensor_msgs/LaserScan topic (topics: {})".format(
+                    path, ", ".join(sorted(info.topics)) or "none"))
+            topic = lasers[0]
+        elif topic not in info.topics:
+            raise LogFormatError("{}: no topic {!r} (LaserScan topics: {})".format(path, topic, ", ".join(lasers)))
+        odoms = sorted(by_type.get(ODOM_TYPE, []))
+        odom_topic = odom_topic or (odoms[0] if odoms else None)
+        tf_topics = [t for t in by_type.get(TF_TYPE, []) if t in ("/tf", "/tf_static")]
+        used = {topic, odom_topic} | set(tf_topics)
+        for name, topic_info in info.topics.items():
+            if name not in used:
+                log.skipped[topic_info.msg_type] = log.skipped.get(topic_info.msg_type, 0) + topic_info.message_count
+        # Pass 1: every transform and odometry message.
+        buffer = tf2_py.BufferCore(rospy.Duration(1e6))
+        history = PoseHistory(max_age=1e12)
+        have_tf = False
+        base_frame = "base_link"
+        for name, msg, _ in _messages(bag, path, [t for t in [odom_topic] + tf_topics if t], keep_partial, log):
+            if name == odom_topic:
+                t, pose, twist = conversions.odometry_from_msg(msg)
+                history.append(t, pose, twist)
+                base_frame = msg.child_frame_id or base_frame
+            else:
+                for transform in msg.transforms:
+                    if name == "/tf_static":
+                        buffer.set_transform_static(transform, "bag")
+                    else:
+                        buffer.set_transform(transform, "bag")
+                        have_tf = True
+        # Pass 2: the scans.
+        offsets: Dict[Tuple[str, str], Tuple[float, float, float]] = {}
+        for _, msg, _ in _messages(bag, path, [topic], keep_partial, log):
+            scan = conversions.scan_from_msg(msg)
+            try:
+                if have_tf:
+                    poses = _tf_poses(buffer, fixed_frame, scan)
+                elif len(history):
+                    key = (base_frame, scan.frame_id)
+                    if key not in offsets:
+                        offsets[key] = _static_offset(buffer, base_frame, scan.frame_id)
+                    poses = compose(ray_poses(scan, history, tolerance=0.05), offsets[key])
+                else:
+                    raise LogFormatError("{}: no /tf and no nav_msgs/Odometry: the scans have no poses".format(path))
+            except (PoseOutOfRange, tf2_py.TransformException):
+                log.no_pose += 1
+                continue
+            yield scan, poses
+
+
+def _static_offset(buffer, base: str, laser: str) -> Tuple[float, float, float]:
+    import tf2_py
+
+    try:
+        tr = buffer.lookup_transform_core(base, laser, rospy.Time(0)).transform
+    except tf2_py.TransformException:
+        return (0.0, 0.0, 0.0)
+    return tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation)
+
+
+def _tf_poses(buffer, fixed_frame: str, scan) -> np.ndarray:
+    last = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
+    times = [scan.stamp] if scan.time_increment == 0 else [scan.stamp, (scan.stamp + last) / 2, last]
+    history = PoseHistory()
+    for t in times:
+        tr = buffer.lookup_transform_core(fixed_frame, scan.frame_id, rospy.Time.from_sec(t)).transform
+        history.append(t, (tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation)))
+    return ray_poses(scan, history)
+
+
+def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometry: Optional[LaserGeometry] = None,
+                  keep_partial: bool = False, laser_topic: str = "/laser", odom_topic: str = "/odom",
+                  progress=None) -> CarmenLog:
+    """Write a CARMEN log as a rosbag: ``laser_topic`` (LaserScan, frame ``laser``),
+    ``odom_topic`` (Odometry odom → base_footprint, from the ODOM lines), /tf
+    odom → base_footprint at each scan (from the corrected pose, or the scan's odometry
+    pose with ``pose='odometry'``) and a latched /tf_static base_footprint → laser
+    (robot_frontlaser_offset)."""
+    log = CarmenLog()
+    count = 0
+    with rosbag.Bag(bag_path, "w") as bag:
+        static_written = False
+        for record in read_carmen(log_path, geometry, keep_partial, log):
+            count += 1
+            if progress is not None and count % 200 == 0:
+                progress(count)
+            if isinstance(record, CarmenOdom):
+                stamp = rospy.Time.from_sec(record.stamp)
+                msg = OdometryMsg()
+                msg.header.stamp = stamp
+                msg.header.frame_id = "odom"
+                msg.child_frame_id = "base_footprint"
+                msg.pose.pose.position.x, msg.pose.pose.position.y = record.pose[0], record.pose[1]
+                msg.pose.pose.orientation = conversions.yaw_to_quaternion(record.pose[2])
+                msg.twist.twist.linear.x, msg.twist.twist.angular.z = record.linear, record.angular
+                bag.write(odom_topic, msg, stamp)
+                continue
+            if not isinstance(record, CarmenScan):
+                continue
+            scan = record.scan
+            stamp = rospy.Time.from_sec(scan.stamp)
+            if not static_written:
+                offset = laser_offset_from_params(log.params)
+                static = conversions.transform_msg(scan.stamp, "base_footprint", "laser", (offset, 0.0, 0.0))
+                bag.write("/tf_static", TFMessage([static]), stamp, connection_header={"latching": "1"})
+                static_written = True
+            robot = record.pose if pose == "corrected" else record.odom_pose
+            bag.write("/tf", TFMessage([conversions.transform_msg(scan.stamp, "odom", "base_footprint", robot)]), stamp)
+            msg = LaserScan()
+            msg.header.stamp = stamp
+            msg.header.frame_id = "laser"
+            msg.angle_min, msg.angle_increment = scan.angle_min, scan.angle_increment
+            msg.angle_max = scan.angle_max
+            msg.range_min, msg.range_max = scan.range_min, scan.range_max
+            msg.ranges = [float(r) for r in scan.ranges]
+            bag.write(laser_topic, msg, stamp)
+    return log
