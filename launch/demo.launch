@@ -9,6 +9,9 @@
   <arg name="stop_and_scan" default="false"/>
   <arg name="rolling_scan" default="true"/>
   <arg name="ideal_odometry" default="false"/>
+  <!-- world: perfect odometry, as the thesis's Gazebo runs (the map then shows the mapping, not the
+       odometry's drift); encoders: the simulator's realistic, noisy wheel odometry -->
+  <arg name="odometry_source" default="world"/>
   <arg name="save_path" default="$(find ndt2d_mapping)/maps/$(arg world).yaml"/>
 
   <include file="$(find ndt2d_mapping)/launch/sim.launch">
@@ -17,6 +20,7 @@
     <arg name="real_time_factor" value="$(arg real_time_factor)"/>
     <arg name="rolling_scan" value="$(arg rolling_scan)"/>
     <arg name="ideal_odometry" value="$(arg ideal_odometry)"/>
+    <arg name="odometry_source" value="$(arg odometry_source)"/>
   </include>
   <include file="$(find ndt2d_mapping)/launch/mapping.launch">
     <arg name="preset" value="$(arg preset)"/>

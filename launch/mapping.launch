@@ -13,6 +13,8 @@
   <!-- Where ~save_map and shutdown write the map (map_file, if given, is overwritten instead) -->
   <arg name="save_path" default="$(find ndt2d_mapping)/maps/ndt_map.yaml"/>
   <arg name="use_sim_time" default="true"/>
+  <!-- Also start RViz with config/ndt2d_mapping.rviz (robot, laser, ellipses, /map); needs the rviz package -->
+  <arg name="rviz" default="false"/>
 
   <param name="/use_sim_time" value="$(arg use_sim_time)"/>
   <node pkg="ndt2d_mapping" type="data_handle" name="data_handle" output="screen" required="true">
@@ -22,4 +24,5 @@
     <param name="map_file" value="$(arg map_file)"/>
     <param name="save_path" value="$(arg save_path)"/>
   </node>
+  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find ndt2d_mapping)/config/ndt2d_mapping.rviz"/>
 </launch>

@@ -13,6 +13,9 @@
   <arg name="spawn_yaw" default=""/>
   <!-- true: no added odometry noise -->
   <arg name="ideal_odometry" default="false"/>
+  <!-- encoders: integrate the wheels (with the noise of config/simulator.yaml); world: the true pose,
+       as Gazebo's diff drive with odometrySource world (the thesis's setting) -->
+  <arg name="odometry_source" default="encoders"/>
   <!-- Standard deviation of the laser's range noise [m] -->
   <arg name="laser_noise" default="0.01"/>
   <!-- true: each ray at its own moment of the 0.1 s sweep (a spinning lidar) -->
@@ -32,6 +35,7 @@
     <param name="spawn_y" value="$(arg spawn_y)"/>
     <param name="spawn_yaw" value="$(arg spawn_yaw)"/>
     <param name="ideal_odometry" value="$(arg ideal_odometry)"/>
+    <param name="odometry_source" value="$(arg odometry_source)"/>
     <param name="laser/range_noise_stddev" value="$(arg laser_noise)"/>
     <param name="laser/rolling_scan" value="$(arg rolling_scan)"/>
     <param name="seed" value="$(arg seed)"/>

@@ -5,7 +5,8 @@ faster than real time), then scored against the world's true surfaces.
 What reaches the mapper mirrors the ROS pipeline: scans as the simulator publishes
 them; laser poses per ray interpolated from the 50 Hz odometry (as the data_handle
 node does from tf) or, for ``pose_source: odom``, the odometry of the tick the scan
-was published; gating from the odometry history; route commands at 20 Hz.
+was published; gating from the odometry history; route commands at 20 Hz from the true pose (as
+drive_route follows /ground_truth/odom).
 """
 from __future__ import annotations
 
@@ -97,9 +98,10 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
                 latest = odom
                 history.append(odom.stamp, odom.pose, (odom.linear, odom.angular))
             if step % control_every == 0 and latest is not None:
-                if sim.time > 1.0:   # as drive_route: a moment for the mapper to start
-                    sim.set_command(*follower.command(sim.time, latest.pose))
-                true_path.append(sim.true_pose())
+                truth = sim.true_pose()
+                if sim.time > 1.0:   # as drive_route: a moment for the mapper to start, then follow the truth
+                    sim.set_command(*follower.command(sim.time, truth))
+                true_path.append(truth)
                 if progress is not None and step % (control_every * 20) == 0:
                     progress(min(1.0, follower.index / max(1, len(follower.targets))))
             if out.scan is not None:

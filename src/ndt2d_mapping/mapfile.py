@@ -20,6 +20,8 @@ Columns by ``config.cell_update``:
   from which the running sums are restored exactly;
 * ``thesis``: ix iy n fits mean_x mean_y sigma_along sigma_across beta, plus
   ``pending: [[ix, iy, x, y], ...]`` (points not yet fitted);
+* every mode may end with ``trajectory: [[x, y, yaw], ...]``, the laser's path while
+  mapping (every 5 cm), which ``evaluate_map`` uses to know what the laser could see;
 * ``window``: as thesis, plus ``history: [[ix, iy, slot, mean_x, mean_y, sigma_along,
   sigma_across, beta], ...]`` (the last window_size fits).
 
@@ -34,7 +36,7 @@ import math
 import os
 import tempfile
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
 
 import numpy as np
@@ -53,6 +55,7 @@ COLUMNS = {
 }
 HISTORY_COLUMNS = ["ix", "iy", "slot", "mean_x", "mean_y", "sigma_along", "sigma_across", "beta"]
 PENDING_COLUMNS = ["ix", "iy", "x", "y"]
+TRAJECTORY_COLUMNS = ["x", "y", "yaw"]
 
 
 @contextmanager
@@ -112,11 +115,13 @@ class LoadedMap:
     config: MappingConfig
     frame_id: str
     statistics: Dict[str, Any]
+    trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "odom",
-             statistics: Optional[Dict[str, Any]] = None) -> int:
-    """Write ``grid`` to ``path`` atomically; returns the file's size in bytes."""
+             statistics: Optional[Dict[str, Any]] = None, trajectory: Optional[np.ndarray] = None) -> int:
+    """Write ``grid`` to ``path`` atomically; returns the file's size in bytes.
+    ``trajectory``: (P, 3) laser poses (x, y, yaw) along the way, kept for scoring."""
     state = grid.state()
     mode = config.ndt.cell_update
     header = {
@@ -160,6 +165,10 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
             history = np.vstack(rows) if rows else np.zeros((0, 8))
             body += "history_columns: {}\nhistory:\n".format(_flow(HISTORY_COLUMNS)) + _rows(history, 3)
             rows_written["history"] = len(history)
+    if trajectory is not None and len(trajectory):
+        trajectory = np.asarray(trajectory, dtype=float).reshape(-1, 3)
+        body += "trajectory_columns: {}\ntrajectory:\n".format(_flow(TRAJECTORY_COLUMNS)) + _rows(trajectory, 0)
+        rows_written["trajectory"] = len(trajectory)
     header["rows"] = rows_written
     text = "# NDT map of ndt2d_mapping (format: README, 'Map file format').\n"
     text += yaml.safe_dump(header, sort_keys=False, default_flow_style=None, width=100) + body
@@ -294,7 +303,8 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
         grid = NDTGrid.from_state(config.ndt, state)
     except ValueError as exc:
         raise MapFileError("{}: {}".format(path, exc)) from None
-    return LoadedMap(grid, config, str(doc.get("frame_id", "odom")), dict(doc.get("statistics") or {}))
+    trajectory = _table(path, doc, "trajectory", TRAJECTORY_COLUMNS, required=False)
+    return LoadedMap(grid, config, str(doc.get("frame_id", "odom")), dict(doc.get("statistics") or {}), trajectory)
 
 
 def _slots(path: str, index: np.ndarray, rows: np.ndarray, what: str) -> np.ndarray:

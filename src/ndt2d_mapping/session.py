@@ -33,6 +33,7 @@ class MappingSession:
         """Continue the map saved in ``path`` (same cell_size and cell_update required)."""
         loaded = load_map(path, expect=config)
         session = cls(config, loaded.frame_id or frame_id, loaded)
+        session._path = [tuple(p) for p in loaded.trajectory]
         session.loaded_from = path
         return session
 
@@ -87,7 +88,7 @@ class MappingSession:
         base = os.path.splitext(path)[0]
         written = {"map": path}
         stats = self.statistics()
-        save_map(path, self.grid, self.config, self.frame_id, stats)
+        save_map(path, self.grid, self.config, self.frame_id, stats, self.path)
         cells = self.grid.parameters()
         if png:
             from .viz import save_map_png

@@ -145,3 +145,49 @@ def save_map_png(path: str, cells: CellArrays, k: float = 3.0, pose=None, path_x
         figure.save(path)
     finally:
         figure.close()
+
+
+def save_comparison_png(path: str, panels, truth=None, title: str = "", k: float = 3.0, panel_size: float = 5.0) -> None:
+    """Maps side by side, in the manner of the thesis's Fig. 3.9-3.12: ``panels`` is a
+    list of (title, CellArrays, path (P, 2) or None); ``truth`` a Footprint drawn in grey
+    under each.  Written atomically."""
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import EllipseCollection, LineCollection
+
+    from .mapfile import atomic_write
+
+    figure, axes = plt.subplots(1, len(panels), figsize=(panel_size * len(panels), panel_size * 1.05), dpi=110,
+                                squeeze=False)
+    bounds = None
+    if truth is not None:
+        bounds = truth.bounds()
+    for ax, (name, cells, path_xy) in zip(axes[0], panels):
+        if truth is not None:
+            segments = truth.segments()
+            if len(segments):
+                ax.add_collection(LineCollection(segments.reshape(-1, 2, 2), colors="0.6", linewidths=0.6, zorder=0))
+            if len(truth.circles):
+                c = truth.circles
+                ax.add_collection(EllipseCollection(2 * c[:, 2], 2 * c[:, 2], np.zeros(len(c)), units="xy",
+                                                    offsets=c[:, :2], offset_transform=ax.transData,
+                                                    facecolors="none", edgecolors="0.6", linewidths=0.6, zorder=0))
+        offsets, widths, heights, angles = cells.ellipses(k)
+        ax.add_collection(EllipseCollection(widths, heights, angles, units="xy", offsets=offsets,
+                                            offset_transform=ax.transData, facecolors=(0.12, 0.35, 0.75, 0.25),
+                                            edgecolors=(0.12, 0.35, 0.75, 0.9), linewidths=0.5))
+        if path_xy is not None and len(path_xy):
+            ax.plot(path_xy[:, 0], path_xy[:, 1], "-", color="tab:orange", linewidth=0.7)
+        box = bounds or map_bounds(cells, k, 0.5)
+        if box is not None:
+            margin = 0.03 * max(box[2] - box[0], box[3] - box[1])
+            ax.set_xlim(box[0] - margin, box[2] + margin)
+            ax.set_ylim(box[1] - margin, box[3] + margin)
+        ax.set_aspect("equal")
+        ax.set_title(name, fontsize=9)
+        ax.tick_params(labelsize=7)
+    if title:
+        figure.suptitle(title, fontsize=11)
+    figure.tight_layout()
+    with atomic_write(path, "wb") as stream:
+        figure.savefig(stream, format="png")
+    plt.close(figure)

@@ -1,7 +1,10 @@
 """``drive_route`` node: drives the robot along a route of waypoints (config/routes),
 so demos and tests need no keyboard.
 
-Subscribes ``/odom``, publishes ``/cmd_vel`` at ``~rate`` Hz (sim time).  Parameters:
+Follows the pose on ``~pose_topic`` (default ``/ground_truth/odom``: like a person at
+the keyboard, it sees where the robot really is, so odometry noise cannot steer it into
+a wall; it falls back to ``/odom`` when no ground truth arrives within 2 s) and
+publishes ``/cmd_vel`` at ``~rate`` Hz (sim time).  Parameters:
 ``~route`` (a name in config/routes or a YAML path), ``~linear_speed``,
 ``~angular_speed``, ``~goal_tolerance``, ``~heading_tolerance``, ``~stop_and_scan``,
 ``~stop_duration``, ``~scan_spacing`` (see ``ndt2d_mapping.route.RouteConfig``),
@@ -14,6 +17,7 @@ from __future__ import annotations
 import math
 import sys
 import threading
+import time
 from dataclasses import fields, replace
 
 import rospy
@@ -55,7 +59,15 @@ def main():
         with lock:
             latest["odom"] = odometry_from_msg(msg)
 
-    rospy.Subscriber("odom", OdometryMsg, on_odom, queue_size=1)
+    pose_topic = str(rospy.get_param("~pose_topic", "/ground_truth/odom"))
+    subscriber = rospy.Subscriber(pose_topic, OdometryMsg, on_odom, queue_size=1)
+    waited = time.time() + 2.0
+    while not rospy.is_shutdown() and "odom" not in latest and time.time() < waited:
+        time.sleep(0.05)
+    if "odom" not in latest and pose_topic != "odom":
+        rospy.logwarn("no pose on {} within 2 s: following /odom instead".format(pose_topic))
+        subscriber.unregister()
+        rospy.Subscriber("odom", OdometryMsg, on_odom, queue_size=1)
     rospy.loginfo("driving route {!r} ({} waypoints, {:.1f} m{})".format(
         route_name, len(waypoints), route_length(waypoints),
         ", stop and scan every {} m for {} s".format(config.scan_spacing, config.stop_duration)

@@ -77,6 +77,10 @@ class SimulatorConfig:
 
 def _check(name: str, value: Any, kind: type, minimum: float = None, exclusive: bool = False,
            maximum: float = None) -> Any:
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError("parameter {!r} must be a string, got {!r}".format(name, value))
+        return value
     if kind is bool:
         if isinstance(value, str) and value.lower() in ("true", "false"):
             return value.lower() == "true"

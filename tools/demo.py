@@ -1,0 +1,77 @@
+#!/usr/bin/env python3
+"""make demo: simulator + mapping + route driver on a shipped world, headless, through
+ROS (roslaunch demo.launch); then maps/<world>.yaml and .png and a short summary.
+
+    python tools/demo.py [--world willow_garage] [--preset default] [--odometry world|encoders]
+"""
+import argparse
+import os
+import re
+import subprocess
+import sys
+import time
+
+ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+INTERESTING = re.compile(r"driving route|simulating world|data_handle: preset|route .* finished|map saved|"
+                         r"\[data_handle\]|ERROR|FATAL|Traceback|error", re.IGNORECASE)
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--world", default="willow_garage")
+    p.add_argument("--preset", default="default")
+    p.add_argument("--odometry", choices=("world", "encoders"), default="world",
+                   help="world: perfect odometry as in the thesis (default); encoders: noisy wheel odometry")
+    p.add_argument("--timeout", type=float, default=1200.0, help="seconds before giving up (default: %(default)s)")
+    p.add_argument("--verbose", action="store_true", help="show all of roslaunch's output")
+    args = p.parse_args()
+    maps = os.path.join(ROOT, "maps")
+    os.makedirs(maps, exist_ok=True)
+    target = os.path.join(maps, args.world + ".yaml")
+    command = ["roslaunch", "ndt2d_mapping", "demo.launch", "world:=" + args.world, "preset:=" + args.preset,
+               "odometry_source:=" + args.odometry,
+               "save_path:=" + target]
+    print("$ " + " ".join(command), flush=True)
+    started = time.monotonic()
+    before = os.stat(target).st_mtime if os.path.exists(target) else None
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, bufsize=1,
+                               universal_newlines=True)
+    try:
+        for line in process.stdout:
+            if args.verbose or INTERESTING.search(line):
+                print("  " + line.rstrip()[:220], flush=True)
+            if time.monotonic() - started > args.timeout:
+                raise TimeoutError
+        process.wait()
+    except (TimeoutError, KeyboardInterrupt):
+        process.terminate()
+        process.wait(30)
+        print("demo: stopped after {:.0f} s".format(time.monotonic() - started), file=sys.stderr)
+        return 1
+    if not os.path.exists(target) or (before is not None and os.stat(target).st_mtime == before):
+        print("demo: error: no map was written to {} (roslaunch exit {})".format(target, process.returncode),
+              file=sys.stderr)
+        return 1
+    wall = time.monotonic() - started
+    from ndt2d_mapping.commands.evaluate_map import TRUTH_ROWS, evaluate_against_world, table
+    from ndt2d_mapping.mapfile import load_map
+
+    loaded = load_map(target)
+    stats = loaded.statistics
+    print("\ndemo finished in {:.0f} s: {} (preset {})".format(wall, args.world, args.preset))
+    print("  map: {}  picture: {}".format(os.path.relpath(target, ROOT),
+                                           os.path.relpath(os.path.splitext(target)[0] + ".png", ROOT)))
+    print("  cells: {:,} ({:,} drawn), points: {:,}, scans used: {:,} of {:,}".format(
+        stats.get("cells", 0), stats.get("cells_drawn", 0), stats.get("points", 0), stats.get("scans_used", 0),
+        stats.get("scans_received", 0)))
+    grid_bytes = stats.get("occupancy_grid_bytes_0.05m", 0)
+    if grid_bytes:
+        print("  map bytes: {:,}; a 0.05 m occupancy grid of the same {} m area: {:,} bytes ({:.1f}x more)".format(
+            stats["map_bytes"], " x ".join(str(v) for v in stats.get("extent_m", [])), grid_bytes,
+            grid_bytes / max(1, stats["map_bytes"])))
+    print(table(evaluate_against_world(target, args.world), TRUTH_ROWS, "  scores against the true walls:"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
