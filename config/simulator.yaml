@@ -10,9 +10,12 @@
 physics_rate: 240.0
 # Rate of /odom, tf odom->base_footprint, /joint_states and of the drive controller [Hz] (default 50).
 odom_rate: 50.0
-# Rate of /clock in simulated time [Hz] (default 100); a tick that publishes anything
-# else also publishes /clock first.
-clock_rate: 100.0
+# Rate of /joint_states (the wheels, for robot_state_publisher) [Hz] (default 20).
+joint_states_rate: 20.0
+# Rate of /clock in simulated time [Hz] (default 50); a tick that publishes anything
+# else also publishes /clock first.  Every node with use_sim_time subscribes to it, so
+# a higher rate costs real time for each of them.
+clock_rate: 50.0
 # 1 = real time, N = N times faster, 0 = as fast as the machine can (default 1).
 real_time_factor: 1.0
 
@@ -53,6 +56,8 @@ laser:
   rolling_scan: true
   # Direction of the first ray in the laser frame [rad] (default -pi: behind the robot).
   angle_min: -3.141592653589793
+  # Threads PyBullet casts the rays with; 0 = all cores (default 0).
+  ray_threads: 0
 
 # ---------------------------------------------------------------- drive (/cmd_vel)
 drive:

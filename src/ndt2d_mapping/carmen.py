@@ -6,7 +6,9 @@ Lines (whitespace separated, one message each)::
     ODOM x y theta tv rv accel ipc_timestamp hostname logger_timestamp
     PARAM name value ipc_timestamp hostname logger_timestamp
 
-``#`` comments and PARAM lines are read for the laser's settings; other message types
+FLASER's ``x y theta`` is the laser's pose, ``odom_x odom_y odom_theta`` the robot's
+(centre) odometry; see :func:`laser_pose`.  ``#`` comments are ignored and PARAM lines
+are read for the laser's settings (:func:`geometry_from_params`); other message types
 (RLASER, NEFF, ROBOTLASER1, …) are skipped and counted.  A malformed line raises
 :class:`LogFormatError` with its line number, unless ``keep_partial`` is set, in which
 case reading stops there and the scans before it are kept.
@@ -15,7 +17,8 @@ from __future__ import annotations
 
 import gzip
 import math
-from dataclasses import dataclass, field
+import zlib
+from dataclasses import dataclass, field, replace
 from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
@@ -31,8 +34,8 @@ class LaserGeometry:
 
     fov: float = math.pi
     angle_increment: Optional[float] = None
-    range_max: float = 81.0        # m; readings at or beyond it mean "no return"
-    range_min: float = 0.01        # m; zero readings are invalid
+    range_max: Optional[float] = 81.0   # m; readings at or beyond it mean "no return" (None: the log's PARAM)
+    range_min: float = 0.01             # m; zero readings are invalid
 
     def layout(self, beams: int) -> Tuple[float, float]:
         """(angle_min, angle_increment) for ``beams`` readings."""
@@ -42,7 +45,8 @@ class LaserGeometry:
 
 @dataclass
 class CarmenScan:
-    """One FLASER: the scan, the logged (corrected) pose and the odometry pose (x, y, θ)."""
+    """One FLASER: the scan, the logged (corrected) pose - the laser's - and the
+    odometry pose - the robot's centre - (x, y, θ)."""
 
     scan: ScanData
     pose: Tuple[float, float, float]
@@ -80,13 +84,26 @@ def open_log(path: str):
 
 def geometry_from_params(params: Dict[str, str]) -> LaserGeometry:
     """Laser settings from a log's PARAM lines: the field of view
-    (laser_front_laser_fov, rad) and the no-return range (robot_front_laser_max, m)."""
+    (laser_front_laser_fov) and the no-return range (robot_front_laser_max, m).
+
+    CARMEN gives the field of view in degrees (its laser driver refuses radians:
+    ``laser_front_laser_fov 180``); a value above 2π is read as degrees, a smaller one
+    as radians (logs written by other tools).  Values that are not positive finite
+    numbers are ignored (defaults: π, 81 m)."""
     g = LaserGeometry()
+    fov, range_max = g.fov, g.range_max
     try:
-        fov = float(params.get("laser_front_laser_fov", g.fov))
-        range_max = float(params.get("robot_front_laser_max", g.range_max))
+        value = float(params.get("laser_front_laser_fov", g.fov))
+        if math.isfinite(value) and value > 0:
+            fov = math.radians(value) if value > 2 * math.pi else value
     except ValueError:
-        return g
+        pass
+    try:
+        value = float(params.get("robot_front_laser_max", g.range_max))
+        if math.isfinite(value) and value > 0:
+            range_max = value
+    except ValueError:
+        pass
     return LaserGeometry(fov, None, range_max, g.range_min)
 
 
@@ -96,7 +113,7 @@ def read_carmen(path: str, geometry: Optional[LaserGeometry] = None, keep_partia
 
     ``log`` (optional) collects the PARAMs, skipped message types and a stopping error.
     The laser geometry is taken from the PARAMs seen before the first scan unless
-    ``geometry`` is given.
+    ``geometry`` is given (its ``range_max`` None: the PARAMs' no-return range).
     """
     log = log if log is not None else CarmenLog()
     layouts: Dict[int, Tuple[float, float]] = {}
@@ -110,12 +127,15 @@ def read_carmen(path: str, geometry: Optional[LaserGeometry] = None, keep_partia
         try:
             for number, line in enumerate(stream, 1):
                 log.lines = number
-                if not line.strip() or line.startswith("#"):
+                fields = line.split(None, 1)
+                if not fields or fields[0].startswith("#"):
                     continue
-                kind, _, rest = line.partition(" ")
+                kind, rest = fields[0], fields[1] if len(fields) > 1 else ""
                 if kind == "FLASER":
                     if g is None:
                         g = geometry_from_params(log.params)
+                    elif g.range_max is None:
+                        g = replace(g, range_max=geometry_from_params(log.params).range_max)
                     yield _flaser(path, number, rest, g, layouts)
                 elif kind == "ODOM":
                     yield _odom(path, number, rest)
@@ -129,7 +149,7 @@ def read_carmen(path: str, geometry: Optional[LaserGeometry] = None, keep_partia
             if not keep_partial:
                 raise
             log.error = str(exc)
-        except (EOFError, OSError, gzip.BadGzipFile) as exc:  # a truncated or corrupt gzip stream
+        except (EOFError, OSError, zlib.error) as exc:  # a truncated or corrupt gzip stream
             message = "{}: the file is truncated or corrupt after line {}: {}".format(path, number, exc)
             if not keep_partial:
                 raise LogFormatError(message) from None
@@ -161,9 +181,12 @@ def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> Car
     except (ValueError, IndexError):
         raise LogFormatError("{}: line {}: FLASER: the beam count {!r} is not an integer".format(
             path, number, parts[0] if parts else "")) from None
-    if beams < 1 or len(parts) < beams + 8:
-        raise LogFormatError("{}: line {}: FLASER with {} beams needs {} fields after the count, got {} "
-                             "(truncated line?)".format(path, number, beams, beams + 8, len(parts) - 1))
+    if beams < 1:
+        raise LogFormatError("{}: line {}: FLASER: the beam count must be positive, got {}".format(path, number, beams))
+    if len(parts) < beams + 8:   # the count, the ranges, 6 pose values, the timestamp
+        raise LogFormatError("{}: line {}: FLASER with {} beams needs at least {} fields after the count (ranges, "
+                             "pose, odometry pose, timestamp), got {} (truncated line?)".format(
+                                 path, number, beams, beams + 7, len(parts) - 1))
     try:
         ranges = np.array(parts[1:beams + 1], dtype=float)
     except ValueError:
@@ -189,6 +212,24 @@ def _odom(path: str, number: int, rest: str) -> CarmenOdom:
 def laser_offset_from_params(params: Dict[str, str]) -> float:
     """The front laser's forward offset on the robot (PARAM robot_frontlaser_offset, m)."""
     try:
-        return float(params.get("robot_frontlaser_offset", 0.0))
+        value = float(params.get("robot_frontlaser_offset", 0.0))
     except ValueError:
         return 0.0
+    return value if math.isfinite(value) else 0.0
+
+
+def laser_pose(record: CarmenScan, pose: str = "corrected", params: Optional[Dict[str, str]] = None,
+               laser_offset: Optional[float] = None) -> np.ndarray:
+    """The laser's pose (x, y, θ) at a FLASER.
+
+    ``pose='corrected'``: FLASER's logged x y θ, which CARMEN writes as the laser's own
+    pose (``odom_x …`` is the robot's centre); ``pose='odometry'``: the odometry pose
+    moved forward by the laser's mounting, PARAM robot_frontlaser_offset.
+    ``laser_offset`` (m, ahead of the chosen pose) replaces that default offset
+    (0 for 'corrected', robot_frontlaser_offset for 'odometry')."""
+    if pose not in ("corrected", "odometry"):
+        raise ValueError("pose must be 'corrected' or 'odometry', got {!r}".format(pose))
+    x, y, theta = record.pose if pose == "corrected" else record.odom_pose
+    if laser_offset is None:
+        laser_offset = 0.0 if pose == "corrected" else laser_offset_from_params(params or {})
+    return np.array([x + laser_offset * math.cos(theta), y + laser_offset * math.sin(theta), theta])

@@ -44,9 +44,14 @@ from .errors import ConfigError
 CELL_UPDATES = ("exact", "thesis", "window")
 LINE_FITS = ("pca", "least_squares", "extreme_points")
 
-_OFFSET = 1 << 30   # cell indices are stored as (ix + _OFFSET) << _SHIFT | (iy + _OFFSET)
-_SHIFT = 31
+# Cell indices are stored as one int64 key, (ix + _OFFSET) << _SHIFT | (iy + _OFFSET).
+# Keys stay below 2^42, so they can be computed exactly in float64 (one matrix-vector
+# product per scan) before conversion; max_extent / cell_size must stay below _OFFSET.
+_OFFSET = 1 << 20
+_SHIFT = 21
 _MASK = (1 << _SHIFT) - 1
+_KEY_WEIGHTS = np.array([float(1 << _SHIFT), 1.0])
+_KEY_BASE = float((_OFFSET << _SHIFT) + _OFFSET)
 
 
 @dataclass(frozen=True)
@@ -356,6 +361,11 @@ class NDTGrid:
     def _slots_for(self, keys: np.ndarray) -> np.ndarray:
         """Slots of the (unique, sorted) ``keys``, creating cells that do not exist yet."""
         pos = np.searchsorted(self._index_keys, keys)
+        known = len(self._index_keys)
+        if known:
+            candidates = self._index_keys[np.minimum(pos, known - 1)]
+            if np.array_equal(candidates, keys):     # the usual case: every cell exists
+                return self._index_slots[pos]
         found = np.zeros(len(keys), dtype=bool)
         inside = pos < len(self._index_keys)
         found[inside] = self._index_keys[pos[inside]] == keys[inside]
@@ -404,26 +414,52 @@ class NDTGrid:
             return 0
         # floor(p / cell_size), exactly as ReferenceGrid bins (p · (1 / cell_size) rounds
         # differently on some boundaries, e.g. 0.3 m with 0.1 m cells).
-        cells = np.floor(points / self.config.cell_size).astype(np.int64)
-        keys = ((cells[:, 0] + _OFFSET) << _SHIFT) | (cells[:, 1] + _OFFSET)
-        # Group the points by cell: one sort, then sums over each run of equal keys.
-        order = np.argsort(keys, kind="stable")
-        sorted_keys = keys[order]
-        starts = np.flatnonzero(np.concatenate(([True], sorted_keys[1:] != sorted_keys[:-1])))
-        slots = self._slots_for(sorted_keys[starts])
+        size = self.config.cell_size
+        scaled = points / size                   # floor(p / size), exactly as ReferenceGrid bins
+        floored = np.floor(scaled)
+        keys = (floored @ _KEY_WEIGHTS + _KEY_BASE).astype(np.int64)
+        count = len(keys)
+        # A scan visits cells in runs (neighbouring beams hit the same cell): sum over each
+        # run in scan order, then merge the runs of one cell - less work than sorting points.
+        change = np.empty(count, dtype=bool)
+        change[0] = True
+        np.not_equal(keys[1:], keys[:-1], out=change[1:])
+        starts = np.flatnonzero(change)
+        run_keys = keys[starts]
+        run_order = np.argsort(run_keys, kind="stable")
+        sorted_run_keys = run_keys[run_order]
+        first = np.empty(len(run_keys), dtype=bool)
+        first[0] = True
+        np.not_equal(sorted_run_keys[1:], sorted_run_keys[:-1], out=first[1:])
+        cell_starts = np.flatnonzero(first)
+        slots = self._slots_for(sorted_run_keys[cell_starts])
+        merged = len(cell_starts) < len(run_keys)
         if self.config.cell_update == "exact":
-            rel = (points - cells * self.config.cell_size)[order]   # relative to the cell corner
-            x, y = rel[:, 0], rel[:, 1]
-            terms = np.column_stack([np.ones(len(x)), x, y, x * x, x * y, y * y])
-            sums = np.add.reduceat(terms, starts, axis=0)
+            rel = scaled - floored               # within the cell, in cell units (0..1)
+            terms = np.empty((count, 6))
+            terms[:, 0] = 1.0
+            terms[:, 1:3] = rel
+            np.multiply(rel[:, 0], rel[:, 0], out=terms[:, 3])
+            np.multiply(rel[:, 0], rel[:, 1], out=terms[:, 4])
+            np.multiply(rel[:, 1], rel[:, 1], out=terms[:, 5])
+            sums = np.add.reduceat(terms, starts, axis=0)[run_order]
+            if merged:
+                sums = np.add.reduceat(sums, cell_starts, axis=0)
+            sums *= np.array([1.0, size, size, size * size, size * size, size * size])  # back to m, m²
             self._n_seen[slots] += sums[:, 0].astype(np.int64)
             self._sums[slots] += sums[:, 1:]
             self._changed[slots[self._n_seen[slots] >= self.config.min_points]] = True
         else:
-            counts = np.diff(np.append(starts, len(keys)))
+            run_counts = np.diff(starts, append=count)
+            counts = run_counts[run_order]
+            cell_of_run = np.cumsum(first) - 1            # per sorted run
+            if merged:
+                counts = np.add.reduceat(counts, cell_starts)
             self._n_seen[slots] += counts
-            self._pending = np.concatenate([self._pending, points[order]])
-            self._pending_slot = np.concatenate([self._pending_slot, np.repeat(slots, counts)])
+            run_slot = np.empty(len(run_keys), dtype=np.int64)
+            run_slot[run_order] = slots[cell_of_run]
+            self._pending = np.concatenate([self._pending, points])
+            self._pending_slot = np.concatenate([self._pending_slot, np.repeat(run_slot, run_counts)])
         return len(points)
 
     def _origins(self, keys: np.ndarray) -> np.ndarray:

@@ -11,14 +11,15 @@ from __future__ import annotations
 import math
 import os
 import time
+import zlib
 from dataclasses import dataclass, field
 from typing import Callable, Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
-from .carmen import CarmenLog, CarmenScan, LaserGeometry, laser_offset_from_params, read_carmen
+from .carmen import CarmenLog, CarmenScan, LaserGeometry, laser_pose, read_carmen
 from .errors import LogFormatError
-from .mapping import MappingConfig, compose
+from .mapping import MappingConfig
 from .metrics import HeldOutScores, score_held_out
 from .scan import ScanRejected, scan_points, validate_scan
 from .session import MappingSession
@@ -44,24 +45,26 @@ def carmen_records(path: str, pose: str = "corrected", laser_offset: Optional[fl
                    geometry: Optional[LaserGeometry] = None, keep_partial: bool = False,
                    log: Optional[CarmenLog] = None) -> Iterator[Tuple[object, np.ndarray]]:
     """(scan, laser pose) of every FLASER: ``pose`` 'corrected' (the logged, SLAM-corrected
-    pose) or 'odometry'; the laser ``laser_offset`` m ahead of the robot's origin (default:
-    the log's robot_frontlaser_offset)."""
+    pose, which is the laser's) or 'odometry' (the robot's centre, moved forward by the
+    log's robot_frontlaser_offset); ``laser_offset`` (m ahead of the chosen pose) replaces
+    that default offset.  See :func:`~ndt2d_mapping.carmen.laser_pose`."""
     if pose not in ("corrected", "odometry"):
         raise ValueError("pose must be 'corrected' or 'odometry', got {!r}".format(pose))
     log = log if log is not None else CarmenLog()
     for record in read_carmen(path, geometry, keep_partial, log):
         if not isinstance(record, CarmenScan):
             continue
-        offset = laser_offset if laser_offset is not None else laser_offset_from_params(log.params)
-        robot = record.pose if pose == "corrected" else record.odom_pose
-        yield record.scan, compose(np.asarray(robot, dtype=float), (offset, 0.0, 0.0))
+        yield record.scan, laser_pose(record, pose, log.params, laser_offset)
 
 
 def open_records(path: str, **options) -> Tuple[Iterator[Tuple[object, np.ndarray]], object]:
     """Records of a CARMEN log or a rosbag (by content), and the object that collects
     what reading found (skipped types, the stopping error)."""
-    with open(path, "rb") as probe:
-        head = probe.read(13)
+    try:
+        with open(path, "rb") as probe:
+            head = probe.read(13)
+    except OSError as exc:
+        raise LogFormatError("{}: cannot open: {}".format(path, exc.strerror or exc)) from None
     if head.startswith(b"#ROSBAG V2.0"):
         from .nodes.bag_io import BagLog, bag_records  # rosbag needs the ROS Python packages
 
@@ -114,5 +117,5 @@ def count_scans(path: str) -> Optional[int]:
                 return None
         with open_log(path) as stream:
             return sum(1 for line in stream if line.startswith("FLASER"))
-    except (OSError, EOFError, LogFormatError):
+    except (OSError, EOFError, zlib.error, LogFormatError):   # reading proper will report it
         return None

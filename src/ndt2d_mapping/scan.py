@@ -61,8 +61,8 @@ def validate_scan(scan: ScanData, length_tolerance: int = 1) -> np.ndarray:
             count, expected))
     ranges = np.asarray(scan.ranges, dtype=float)
     range_max = scan.range_max if not math.isnan(scan.range_max) else math.inf
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(ranges) & (ranges >= scan.range_min) & (ranges <= range_max)
+    # (Comparisons with NaN are simply False; numpy does not warn about them.)
+    valid = np.isfinite(ranges) & (ranges >= scan.range_min) & (ranges <= range_max)
     if not valid.any():
         raise ScanRejected(NO_VALID_RANGES, "none of the {} ranges is finite and within [{}, {}]".format(
             count, scan.range_min, scan.range_max))
@@ -124,13 +124,39 @@ def scan_points(scan: ScanData, poses, valid: np.ndarray = None) -> Tuple[np.nda
     """
     if valid is None:
         valid = validate_scan(scan)
-    index = np.flatnonzero(valid)
-    ranges = np.asarray(scan.ranges, dtype=float)[index]
+    every = bool(valid.all())          # the usual case indoors: nothing to drop
+    index = np.arange(len(valid)) if every else np.flatnonzero(valid)
+    ranges = np.asarray(scan.ranges, dtype=float)
     poses = np.asarray(poses, dtype=float)
     if poses.ndim == 1:
-        local = beam_directions(scan)[index] * ranges[:, None]
+        directions = beam_directions(scan)
+        if every:
+            local = directions * ranges[:, None]
+        else:
+            local = directions[index] * ranges[index, None]
         return local_to_global(local, poses), index
-    # One pose per beam: rotate each beam by its own heading, φ_i + α_i.
-    p = poses[index]
-    heading = p[:, 2] + beam_angles(scan)[index]
-    return np.column_stack([p[:, 0] + ranges * np.cos(heading), p[:, 1] + ranges * np.sin(heading)]), index
+    # One pose per beam: rotate each beam by its own heading, φ_i + α_i.  Computed for
+    # every beam (invalid ranges as 0), then the valid ones are kept: one selection.
+    if not every:
+        ranges = np.where(valid, ranges, 0.0)
+    heading = poses[:, 2] + _angles(scan)
+    points = np.empty((len(ranges), 2))
+    np.multiply(ranges, np.cos(heading), out=points[:, 0])
+    np.multiply(ranges, np.sin(heading), out=points[:, 1])
+    points += poses[:, 0:2]
+    return (points if every else points[index]), index
+
+
+_ANGLE_CACHE: dict = {}
+
+
+def _angles(scan: ScanData) -> np.ndarray:
+    """:func:`beam_angles`, cached per scan geometry (read-only)."""
+    key = (scan.angle_min, scan.angle_increment, len(scan.ranges))
+    angles = _ANGLE_CACHE.get(key)
+    if angles is None:
+        if len(_ANGLE_CACHE) > 64:
+            _ANGLE_CACHE.clear()
+        angles = _ANGLE_CACHE[key] = beam_angles(scan)
+        angles.flags.writeable = False
+    return angles

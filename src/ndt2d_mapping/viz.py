@@ -39,7 +39,9 @@ class MapFigure:
     """A figure showing an NDT map; :meth:`update` redraws it from new cell parameters."""
 
     def __init__(self, k: float = 3.0, title: str = "NDT map", figsize=(8, 8), dpi: int = 100,
-                 ellipse_color=(0.12, 0.35, 0.75)):
+                 ellipse_color=(0.12, 0.35, 0.75), edges: bool = False):
+        """``edges``: outline every ellipse (nicer pictures, but drawing takes about
+        2.5 times as long); the live window fills them only."""
         import matplotlib.pyplot as plt
         from matplotlib.collections import EllipseCollection
 
@@ -53,6 +55,7 @@ class MapFigure:
         self.title = title
         self.ax.set_title(title)
         self.color = ellipse_color
+        self.edges = edges
         self.collection = None
         self.path_line, = self.ax.plot([], [], "-", color="tab:orange", linewidth=1.0, label="path")
         self.robot_marker = None
@@ -75,9 +78,10 @@ class MapFigure:
         if self.collection is not None:
             self.collection.remove()
         offsets, widths, heights, angles = cells.ellipses(self.k)
+        style = dict(facecolors=(*self.color, 0.25), edgecolors=(*self.color, 0.9), linewidths=0.6) if self.edges \
+            else dict(facecolors=(*self.color, 0.55), edgecolors="none")
         self.collection = self._EllipseCollection(
-            widths, heights, angles, units="xy", offsets=offsets, offset_transform=self.ax.transData,
-            facecolors=(*self.color, 0.25), edgecolors=(*self.color, 0.9), linewidths=0.6)
+            widths, heights, angles, units="xy", offsets=offsets, offset_transform=self.ax.transData, **style)
         self.ax.add_collection(self.collection)
         if path is not None and len(path):
             self.path_line.set_data(path[:, 0], path[:, 1])
@@ -132,7 +136,7 @@ def save_map_png(path: str, cells: CellArrays, k: float = 3.0, pose=None, path_x
                  subtitle: str = "", truth=None, size_inches: float = 9.0) -> None:
     """One-shot picture of a map (with the true surfaces under it when ``truth`` is a
     ``Footprint``)."""
-    figure = MapFigure(k=k, title=title, figsize=(size_inches, size_inches), dpi=110)
+    figure = MapFigure(k=k, title=title, figsize=(size_inches, size_inches), dpi=110, edges=True)
     try:
         if truth is not None:
             figure.draw_truth(truth.segments(), truth.circles)

@@ -23,8 +23,9 @@ from typing import Dict, List
 import numpy as np
 
 SECTIONS = ("sim", "sim_node", "map", "draw", "memory", "node", "build", "experiment")
-FREIBURG = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "..", "..", "shared", "datasets",
-                                        "freiburg-079-corrected.log.gz"))
+# The repository's sibling ../shared (resolved through the catkin workspace's symlink).
+FREIBURG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
+    os.path.realpath(__file__)))))), "shared", "datasets", "freiburg-079-corrected.log.gz")
 RESULTS: Dict[str, object] = {}
 
 
@@ -111,28 +112,34 @@ def _init_node(name: str) -> None:
 
 
 def bench_sim_node(seconds: float = 20.0) -> None:
-    """The simulator node at real_time_factor 0, everything published, measured on /clock."""
-    import rospy
-    from rosgraph_msgs.msg import Clock
-
+    """The simulator node at real_time_factor 0, everything published, measured on /clock
+    (each world in a process of its own: a rospy node belongs to one master)."""
     print("simulator node through ROS (roslaunch sim.launch real_time_factor:=0; /clock, /odom, tf, /joint_states, "
           "/laser all published), sim seconds per wall second over {:.0f} s:".format(seconds))
     for name in ("obstacles", "willow_garage"):
-        with roslaunch("ndt2d_mapping", "sim.launch", "world:=" + name, "real_time_factor:=0"):
-            stamps: List[float] = []
-            subscriber = None
-            _init_node("benchmark")
-            subscriber = rospy.Subscriber("/clock", Clock, lambda m: stamps.append(m.clock.to_sec()), queue_size=1000)
-            deadline = time.time() + 60
-            while not stamps and time.time() < deadline:
-                time.sleep(0.05)
-            time.sleep(2.0)
-            t0, s0 = time.time(), stamps[-1] if stamps else 0.0
-            time.sleep(seconds)
-            t1, s1 = time.time(), stamps[-1] if stamps else 0.0
-            subscriber.unregister()
-        rtf = (s1 - s0) / (t1 - t0)
+        output = subprocess.run([sys.executable, "-m", "ndt2d_mapping.commands.benchmark", "--child-sim-node", name,
+                                 "--seconds", str(seconds)], stdout=subprocess.PIPE, universal_newlines=True,
+                                timeout=seconds + 120).stdout
+        rtf = float(json.loads(output.strip().splitlines()[-1])["rtf"])
         report("sim_node_rtf/" + name, rtf, "{:<14} {:5.1f}x real time".format(name, rtf))
+
+
+def _sim_node_child(name: str, seconds: float) -> None:
+    import rospy
+    from rosgraph_msgs.msg import Clock
+
+    with roslaunch("ndt2d_mapping", "sim.launch", "world:=" + name, "real_time_factor:=0"):
+        stamps: List[float] = []
+        _init_node("benchmark")
+        rospy.Subscriber("/clock", Clock, lambda m: stamps.append(m.clock.to_sec()), queue_size=1000)
+        deadline = time.time() + 60
+        while not stamps and time.time() < deadline:
+            time.sleep(0.05)
+        time.sleep(2.0)
+        t0, s0 = time.time(), stamps[-1] if stamps else 0.0
+        time.sleep(seconds)
+        t1, s1 = time.time(), stamps[-1] if stamps else 0.0
+    print(json.dumps({"rtf": (s1 - s0) / (t1 - t0)}), flush=True)
 
 
 # ------------------------------------------------------------------ mapping core
@@ -177,16 +184,18 @@ def bench_map(scans) -> None:
     from ..scan import scan_points
 
     print("map update per 720-ray scan ({} scans of willow_garage, per-ray poses; validation, (3.1)/(3.2), "
-          "binning and cell update):".format(len(scans)))
+          "binning and cell update; best of 3 passes):".format(len(scans)))
     for preset, label in (("default", "exact (default)"), ("thesis_unconstrained", "thesis, vectorised")):
-        config = load_preset(preset)
-        mapper = Mapper(replace(config, gating="none"))
+        config = replace(load_preset(preset), gating="none")
         for scan, poses in scans[:20]:  # warm-up
             Mapper(config).integrate(scan, poses)
-        started = time.perf_counter()
-        for scan, poses in scans:
-            mapper.integrate(scan, poses)
-        per_scan = (time.perf_counter() - started) / len(scans)
+        per_scan = math.inf
+        for _ in range(3):   # best of three passes over the scans, each on a new map
+            mapper = Mapper(config)
+            started = time.perf_counter()
+            for scan, poses in scans:
+                mapper.integrate(scan, poses)
+            per_scan = min(per_scan, (time.perf_counter() - started) / len(scans))
         report("map_update_us/" + preset, 1e6 * per_scan, "{:<28} {:7.1f} us per scan ({:,.0f} scans/s), {} cells".format(
             label, 1e6 * per_scan, 1 / per_scan, len(mapper.grid)))
     # The thesis's own order: every point binned one at a time, then every cell refitted after each scan.
@@ -227,8 +236,9 @@ def bench_draw(count: int = 10000) -> None:
         times.append(time.perf_counter() - t)
     figure.close()
     ms = 1000 * float(np.median(times))
-    report("redraw_ms/{}".format(count), ms, "redraw of {:,} ellipses (one EllipseCollection, Agg, 800x800 px): "
-                                              "{:.1f} ms (median of 5)".format(count, ms))
+    report("redraw_ms/{}".format(count), ms, "redraw of {:,} ellipses as the map window draws them (one "
+                                              "EllipseCollection, filled, Agg, 800x800 px): {:.1f} ms (median of "
+                                              "5)".format(count, ms))
 
 
 def bench_memory(scans) -> None:
@@ -334,9 +344,14 @@ def bench_experiment() -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="benchmark", description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    p.add_argument("--only", nargs="+", choices=SECTIONS, default=list(SECTIONS))
+    p.add_argument("--only", nargs="+", choices=SECTIONS + ("node-child",), default=list(SECTIONS))
     p.add_argument("--json", help="write the figures to this JSON file")
+    p.add_argument("--child-sim-node", help=argparse.SUPPRESS)
+    p.add_argument("--seconds", type=float, default=20.0, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.child_sim_node:
+        _sim_node_child(args.child_sim_node, args.seconds)
+        return 0
     print("machine: {} cores, Python {}".format(os.cpu_count(), sys.version.split()[0]))
     if "sim" in args.only:
         bench_sim()
@@ -352,6 +367,11 @@ def main(argv=None) -> int:
     if "memory" in args.only:
         bench_memory(scans)
     if "node" in args.only:
+        # In a process of its own, like the simulator node's: a rospy node belongs to one master.
+        output = subprocess.run([sys.executable, "-m", "ndt2d_mapping.commands.benchmark", "--only", "node-child"],
+                                universal_newlines=True, stdout=subprocess.PIPE, timeout=300).stdout
+        print(output, end="")
+    if "node-child" in args.only:
         bench_node()
     if "build" in args.only:
         bench_build()

@@ -2,7 +2,7 @@
 
 Subscribes ``/cmd_vel`` (geometry_msgs/Twist).  Publishes, all messages of one physics
 tick with one stamp: ``/clock``, ``/odom`` (nav_msgs/Odometry) with tf
-``odom → base_footprint``, ``/joint_states`` (the wheels), ``/laser``
+``odom → base_footprint``, ``/joint_states`` (the wheels, at ``~joint_states_rate``, 20 Hz), ``/laser``
 (sensor_msgs/LaserScan; stamp = first ray) and ``/ground_truth/odom`` (the true pose in
 the ``world`` frame).  Services ``~pause_physics``, ``~unpause_physics`` and ``~reset``
 (std_srvs/Empty).  Parameters: ``config/simulator.yaml`` (every key commented there).
@@ -32,14 +32,16 @@ from . import conversions
 # Private parameters that are not part of SimulatorConfig.
 NODE_PARAMS = {"world": DEFAULT_WORLD, "odom_frame": "odom", "world_frame": "world",
                "robot_description_param": "robot_description", "spawn_x": None, "spawn_y": None,
-               "spawn_yaw": None}
+               "spawn_yaw": None, "joint_states_rate": 20.0}
 
 
 class SimulatorNode:
     """Thin ROS layer: owns a :class:`Simulation`, steps it and publishes what it reports."""
 
-    def __init__(self, sim: Simulation, odom_frame: str, world_frame: str):
+    def __init__(self, sim: Simulation, odom_frame: str, world_frame: str, joint_states_rate: float = 20.0):
         self.sim = sim
+        self._joint_period = 1.0 / joint_states_rate
+        self._next_joint_time = 0.0
         self.odom_frame = odom_frame
         self.world_frame = world_frame
         g = sim.geometry
@@ -87,10 +89,12 @@ class SimulatorNode:
     def _publish_odometry(self, odom: Odometry):
         self.odom_pub.publish(conversions.odometry_msg(odom, self.odom_frame, self.base_frame))
         self.tf.sendTransform(conversions.transform_msg(odom.stamp, self.odom_frame, self.base_frame, odom.pose))
-        positions, velocities = self.sim.wheel_states()
-        g = self.sim.geometry
-        self.joint_pub.publish(conversions.joint_state_msg(odom.stamp, [g.left_wheel_joint, g.right_wheel_joint],
-                                                           positions, velocities))
+        if odom.stamp + 1e-9 >= self._next_joint_time:   # the wheels only turn in RViz: a lower rate will do
+            self._next_joint_time = odom.stamp + self._joint_period
+            positions, velocities = self.sim.wheel_states()
+            g = self.sim.geometry
+            self.joint_pub.publish(conversions.joint_state_msg(odom.stamp, [g.left_wheel_joint, g.right_wheel_joint],
+                                                               positions, velocities))
         if self.truth_pub.get_num_connections():
             linear, angular = self.sim.true_twist()
             truth = Odometry(odom.stamp, self.sim.true_pose(), linear, angular,
@@ -160,6 +164,9 @@ def main():
                     raise ConfigError("parameter {!r} must be a number, got {!r}".format("~" + key, value)) from None
                 if not math.isfinite(spawn[index]):
                     raise ConfigError("parameter {!r} must be finite, got {!r}".format("~" + key, value))
+        rate = node["joint_states_rate"]
+        if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate < math.inf:
+            raise ConfigError("parameter '~joint_states_rate' must be a positive number, got {!r}".format(rate))
         description_param = node["robot_description_param"]
         if not rospy.has_param(description_param):
             raise ConfigError("no robot description: parameter {!r} is not set (sim.launch sets it with "
@@ -174,6 +181,9 @@ def main():
                                                 config.laser.rate, " (rolling)" if config.laser.rolling_scan else "",
                                                 config.real_time_factor or "max"))
     try:
-        SimulatorNode(sim, str(node["odom_frame"]), str(node["world_frame"])).spin()
+        SimulatorNode(sim, str(node["odom_frame"]), str(node["world_frame"]), rate).spin()
+    except rospy.ROSException:
+        if not rospy.is_shutdown():  # publishing to a closed topic is how a shutdown ends the loop
+            raise
     finally:
         sim.close()

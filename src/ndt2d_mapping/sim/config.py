@@ -25,6 +25,7 @@ class LaserConfig:
     range_noise_stddev: float = 0.01    # m; Gaussian noise added before rounding
     rolling_scan: bool = True           # each ray cast at its own moment of the sweep
     angle_min: float = -math.pi         # rad; direction of the first ray (laser frame)
+    ray_threads: int = 0                # threads PyBullet casts the rays with (0: all cores)
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ class OdometryNoise:
 class SimulatorConfig:
     physics_rate: float = 240.0               # Hz, physics steps per simulated second
     odom_rate: float = 50.0                   # Hz, /odom, tf, /joint_states and drive control
-    clock_rate: float = 100.0                 # Hz of sim time at which /clock is published
+    clock_rate: float = 50.0                  # Hz of sim time at which /clock is published
     real_time_factor: float = 1.0             # 1 real time, N times faster, 0 as fast as possible
     ideal_odometry: bool = False              # True: no added odometry noise (encoders still integrate)
     odometry_source: str = "encoders"         # encoders | world (the true pose, as Gazebo's odometrySource world)
@@ -125,7 +126,7 @@ def _section(cls, values: Mapping[str, Any], prefix: str, limits: Dict[str, tupl
 _LASER_LIMITS = {
     "beams": (3, False, 100000), "rate": (0.0, True, 1000.0), "range_min": (0.0, False, None),
     "range_max": (0.0, True, None), "range_resolution": (0.0, False, None),
-    "range_noise_stddev": (0.0, False, None),
+    "range_noise_stddev": (0.0, False, None), "ray_threads": (0, False, 64),
 }
 _DRIVE_LIMITS = {name: (0.0, True, None) for name in (
     "max_linear_speed", "max_angular_speed", "max_linear_acceleration", "max_angular_acceleration",

@@ -41,7 +41,7 @@ class RayCaster:
             a = (o[:, None, :] + range_min * directions[None]).reshape(-1, 2)
             b = (o[:, None, :] + range_max * directions[None]).reshape(-1, 2)
             z = np.full((len(a), 1), height)
-            results = self._p.rayTestBatch(np.hstack([a, z]).tolist(), np.hstack([b, z]).tolist(),
+            results = self._p.rayTestBatch(np.hstack([a, z]), np.hstack([b, z]),
                                            physicsClientId=self._client)
             hit = np.fromiter((r[0] >= 0 for r in results), dtype=bool, count=len(results))
             if hit.any():

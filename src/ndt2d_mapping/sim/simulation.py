@@ -270,11 +270,11 @@ class Simulation:
         self._command = (0.0, 0.0)
         self._command_time = -math.inf
         self._velocity = (0.0, 0.0)       # ramped (v, ω) being executed
-        self._odom_pose = np.array(self.spawn, dtype=float)
+        self._odom_pose = tuple(float(v) for v in self.spawn)
         self._odom_twist = (0.0, 0.0)
         self._odom_time = self.time
         self._odom_travel = 0.0
-        self._wheel_angles = self._read_wheels()
+        self._wheel_angles = tuple(self._read_wheels())
         self._scan = None
         self._next_scan_time = self.time + self._scan_period
 
@@ -344,16 +344,19 @@ class Simulation:
         """Integrate the wheel encoders since the last update (exact arcs), with noise."""
         if self.config.odometry_source == "world":
             return self._world_odometry()
-        angles = self._read_wheels()
-        delta = angles - self._wheel_angles
-        self._wheel_angles = angles
+        states = self._p.getJointStates(self._robot, self._wheels, physicsClientId=self._client)
+        left, right = states[0][0], states[1][0]
         g = self.geometry
-        travel = delta * g.wheel_radius                        # m, left and right
+        travel_left = (left - self._wheel_angles[0]) * g.wheel_radius     # m
+        travel_right = (right - self._wheel_angles[1]) * g.wheel_radius
+        self._wheel_angles = (left, right)
         noise = self.config.effective_noise
         if noise.wheel_slip_stddev > 0:
-            travel = travel + self._rng.normal(0.0, 1.0, 2) * noise.wheel_slip_stddev * np.sqrt(np.abs(travel))
-        ds = float(travel.mean())
-        dyaw = float((travel[1] - travel[0]) / g.wheel_separation) + noise.yaw_drift * abs(ds)
+            slip_left, slip_right = self._rng.normal(0.0, noise.wheel_slip_stddev, 2)
+            travel_left += slip_left * math.sqrt(abs(travel_left))
+            travel_right += slip_right * math.sqrt(abs(travel_right))
+        ds = (travel_left + travel_right) / 2.0
+        dyaw = (travel_right - travel_left) / g.wheel_separation + noise.yaw_drift * abs(ds)
         x, y, yaw = self._odom_pose
         if abs(dyaw) < 1e-9:
             x += ds * math.cos(yaw + dyaw / 2)
@@ -362,8 +365,8 @@ class Simulation:
             radius = ds / dyaw
             x += radius * (math.sin(yaw + dyaw) - math.sin(yaw))
             y -= radius * (math.cos(yaw + dyaw) - math.cos(yaw))
-        yaw = float(wrap_angle(yaw + dyaw))
-        self._odom_pose = np.array([x, y, yaw])
+        yaw = math.remainder(yaw + dyaw, 2 * math.pi)
+        self._odom_pose = (x, y, yaw)
         elapsed = self.time - self._odom_time
         self._odom_time = self.time
         self._odom_twist = (ds / elapsed, dyaw / elapsed) if elapsed > 0 else (0.0, 0.0)
@@ -375,7 +378,7 @@ class Simulation:
         """Odometry that is the ground truth (Gazebo's diff drive with odometrySource world)."""
         pose = self.true_pose()
         self._odom_travel += float(np.hypot(pose[0] - self._odom_pose[0], pose[1] - self._odom_pose[1]))
-        self._odom_pose = np.array(pose)
+        self._odom_pose = tuple(pose)
         self._odom_time = self.time
         self._odom_twist = self.true_twist()
         return Odometry(self.time, pose, self._odom_twist[0], self._odom_twist[1],
@@ -459,8 +462,10 @@ class Simulation:
         # Rays start at range_min, outside the robot's own body.
         starts = origins + dirs * laser.range_min
         ends = origins + dirs * laser.range_max
-        results = self._p.rayTestBatch(starts.tolist(), ends.tolist(), collisionFilterMask=WORLD_GROUP,
-                                       physicsClientId=self._client)
+        # (PyBullet reads numpy arrays directly, faster than from lists.)
+        results = self._p.rayTestBatch(np.ascontiguousarray(starts), np.ascontiguousarray(ends),
+                                       collisionFilterMask=WORLD_GROUP,
+                                       numThreads=laser.ray_threads, physicsClientId=self._client)
         hit = np.fromiter((r[0] >= 0 for r in results), dtype=bool, count=len(results))
         fraction = np.fromiter((r[2] for r in results), dtype=float, count=len(results))
         ranges = laser.range_min + fraction * (laser.range_max - laser.range_min)

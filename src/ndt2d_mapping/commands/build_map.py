@@ -1,0 +1,151 @@
+"""build_map: an NDT map from a recorded rosbag or CARMEN log, at full speed.
+
+    build_map freiburg-079-corrected.log.gz -o maps/freiburg.yaml
+    build_map run.bag --topic /scan --fixed-frame odom
+    build_map csail.log.gz --held-out --json      # score without ground truth
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+
+import yaml
+
+from ..carmen import LaserGeometry
+from ..errors import ConfigError, LogFormatError
+from ..mapping import DEFAULT_PRESET, available_presets, load_preset
+from ..offline import build, count_scans, open_records
+from ..progress import Progress
+
+
+def parse_overrides(items):
+    """``key=value`` strings (YAML values) → dict."""
+    overrides = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError("--set expects key=value, got {!r}".format(item))
+        overrides[key.strip()] = yaml.safe_load(value)
+    return overrides
+
+
+def json_safe(value):
+    """``value`` with numpy scalars as Python numbers and NaN/inf as None (strict JSON)."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if hasattr(value, "item") and not isinstance(value, (str, bytes)):   # numpy scalar
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def default_output(path: str) -> str:
+    name = os.path.basename(path)
+    for suffix in (".gz", ".bag", ".log", ".clf", ".txt"):
+        if name.endswith(suffix):
+            name = name[: -len(suffix)]
+    return os.path.join("maps", name + ".yaml")
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="build_map", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="Presets: " + ", ".join(available_presets()))
+    p.add_argument("input", help="a rosbag (.bag) or a CARMEN log (plain or gzipped)")
+    p.add_argument("-o", "--output", help="map file to write (default: maps/<input name>.yaml); a PNG and a "
+                                          "map_server export are written beside it")
+    p.add_argument("--preset", default=DEFAULT_PRESET, help="mapping preset (default: %(default)s)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a preset parameter, e.g. min_points=10")
+    p.add_argument("--keep-partial", action="store_true",
+                   help="on a truncated or corrupt input, keep the map of everything before the fault")
+    p.add_argument("--held-out", action="store_true",
+                   help="build from the even scans and score the odd ones (no ground truth needed)")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary as JSON: input, preset, scans_read, seconds, scans_per_second, "
+                        "skipped_messages, stopped_by, scans_without_pose, files, map (and held_out with --held-out)")
+    p.add_argument("--no-png", action="store_true", help="do not draw the PNG")
+    bag = p.add_argument_group("rosbag input")
+    bag.add_argument("--topic", help="LaserScan topic (default: the first one in the bag)")
+    bag.add_argument("--odom-topic", help="Odometry topic, used when the bag has no /tf (default: the first one)")
+    bag.add_argument("--fixed-frame", default="odom", help="tf frame the map is built in (default: %(default)s)")
+    log = p.add_argument_group("CARMEN input")
+    log.add_argument("--pose", choices=("corrected", "odometry"), default="corrected",
+                     help="FLASER pose to use: the logged (corrected) pose or the raw odometry (default: %(default)s)")
+    log.add_argument("--laser-offset", type=float,
+                     help="laser ahead of the chosen pose [m] (default: 0 with --pose corrected, as FLASER's logged "
+                          "pose is the laser's; PARAM robot_frontlaser_offset with --pose odometry, the robot's centre)")
+    log.add_argument("--fov", type=float, help="laser field of view [rad] (default: PARAM laser_front_laser_fov, or pi)")
+    return p
+
+
+def main(argv=None) -> int:
+    args = parser().parse_args(argv)
+    bar = None
+    try:
+        config = load_preset(args.preset, parse_overrides(args.set))
+        if not os.path.isfile(args.input):
+            raise LogFormatError("{}: no such file".format(args.input))
+        options = dict(keep_partial=args.keep_partial)
+        if args.topic:
+            options["topic"] = args.topic
+        if args.odom_topic:
+            options["odom_topic"] = args.odom_topic
+        options["fixed_frame"] = args.fixed_frame
+        options.update(pose=args.pose, laser_offset=args.laser_offset)
+        if args.fov is not None:
+            if not (0 < args.fov <= 2 * math.pi):
+                raise ConfigError("--fov must lie in (0, 2 pi], got {}".format(args.fov))
+            options["geometry"] = LaserGeometry(fov=args.fov, range_max=None)   # no-return range: PARAM
+        records, log = open_records(args.input, **options)
+        total = count_scans(args.input)
+        bar = Progress("building", total, unit=" scans")
+        session, report = build(config, records, args.input, progress=bar.update, held_out=args.held_out,
+                                frame_id=args.fixed_frame)
+        bar.close(report.scans_read)
+    except (ConfigError, LogFormatError) as error:
+        if bar is not None:
+            bar.close()     # end the progress line before the message
+        print("build_map: error: {}".format(error), file=sys.stderr)
+        return 2
+    output = args.output or default_output(args.input)
+    try:
+        written = session.save(output, png=not args.no_png, title=os.path.basename(args.input))
+    except OSError as error:
+        print("build_map: error: cannot write {}: {}".format(output, error), file=sys.stderr)
+        return 2
+    summary = {
+        "input": args.input, "preset": config.preset, "scans_read": report.scans_read,
+        "seconds": round(report.seconds, 3), "scans_per_second": round(report.scans_per_second, 1),
+        "skipped_messages": dict(getattr(log, "skipped", {})), "stopped_by": getattr(log, "error", None),
+        "scans_without_pose": getattr(log, "no_pose", 0), "files": written, "map": session.statistics(),
+    }
+    if report.held_out is not None:
+        summary["held_out"] = report.held_out.as_dict()
+    if args.json:
+        print(json.dumps(json_safe(summary), indent=2))
+    else:
+        print("read {} scans in {:.2f} s ({:,.0f} scans/s) from {}".format(
+            report.scans_read, report.seconds, report.scans_per_second, args.input))
+        if summary["skipped_messages"]:
+            print("skipped message types: " + ", ".join("{} x{}".format(k, v) for k, v in summary["skipped_messages"].items()))
+        if summary["stopped_by"]:
+            print("stopped early (--keep-partial): {}".format(summary["stopped_by"]))
+        if summary["scans_without_pose"]:
+            print("scans without a pose (not mapped): {}".format(summary["scans_without_pose"]))
+        print(session.summary())
+        if report.held_out is not None:
+            h = report.held_out
+            print("held-out (odd) scans: {:,} points, {:.1%} inside a cell's {:g}-sigma ellipse, mean NDT score "
+                  "{:.3f}".format(h.points, h.inside_share, config.ellipse_sigma, h.mean_score))
+        print("wrote " + ", ".join(written.values()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

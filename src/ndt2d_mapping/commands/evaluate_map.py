@@ -1,0 +1,107 @@
+"""evaluate_map: put numbers on a map.
+
+    evaluate_map maps/obstacles.yaml --world obstacles       # against the world's true surfaces
+    evaluate_map --log csail-corrected.log.gz                # real data: even scans build, odd ones score
+    evaluate_map maps/rooms.yaml --world rooms --json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Dict, List
+
+from ..errors import ConfigError, LogFormatError, MapFileError, WorldError
+from .build_map import json_safe
+from ..mapping import DEFAULT_PRESET, load_preset
+
+# (key, label, format) of the ground-truth table.
+TRUTH_ROWS = [
+    ("cells", "cells (drawn)", "{:,d}"),
+    ("precision_5cm", "cell means within 0.05 m of a surface", "{:.1%}"),
+    ("precision_10cm", "cell means within 0.10 m of a surface", "{:.1%}"),
+    ("mean_distance", "mean distance of a cell mean to a surface", "{:.3f} m"),
+    ("p95_distance", "95th percentile of that distance", "{:.3f} m"),
+    ("coverage", "visible surface inside some 3-sigma ellipse", "{:.1%}"),
+    ("orientation_error_deg", "median orientation error of elongated cells", "{:.2f} deg"),
+    ("ghosts", "cells with no true surface inside (ghosts)", "{:.1%}"),
+    ("map_bytes", "map bytes", "{:,d}"),
+    ("occupancy_bytes", "0.05 m occupancy grid of the same area, bytes", "{:,d}"),
+    ("memory_ratio", "occupancy grid / map", "{:.1f}x"),
+]
+HELD_OUT_ROWS = [
+    ("points", "held-out points (odd scans)", "{:,d}"),
+    ("inside_share", "inside some cell's 3-sigma ellipse", "{:.1%}"),
+    ("mean_score", "mean NDT score exp(-d^2/2)", "{:.3f}"),
+]
+
+
+def table(values: Dict[str, float], rows: List[tuple], title: str = "") -> str:
+    width = max(len(label) for _, label, _ in rows)
+    lines = [title] if title else []
+    for key, label, fmt in rows:
+        value = values.get(key)
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            text = "n/a"
+        else:
+            text = fmt.format(int(value) if "d}" in fmt else value)
+        lines.append("  {:<{w}}  {:>12}".format(label, text, w=width))
+    return "\n".join(lines)
+
+
+def evaluate_against_world(map_path: str, world: str, height: float = None) -> Dict[str, float]:
+    from ..experiments import score_world
+    from ..mapfile import load_map
+    from ..session import MappingSession
+    from ..sim.robot_description import process_xacro, read_drive_geometry
+    from ..sim.worlds import resolve_world
+
+    loaded = load_map(map_path)
+    world_obj, _ = resolve_world(world)
+    if height is None:
+        height = read_drive_geometry(process_xacro()).laser_offset[2]
+    if not len(loaded.trajectory):
+        raise MapFileError("{}: the map has no trajectory, so the visible surface (coverage) is unknown; maps saved "
+                           "by this version carry one".format(map_path))
+    session = MappingSession(loaded.config, loaded.frame_id, loaded)
+    return score_world(session, world_obj, loaded.trajectory, height).as_dict()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="evaluate_map", description=__doc__.split("\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    p.add_argument("map", nargs="?", help="a saved map (.yaml)")
+    p.add_argument("--world", help="the world it was built in: a shipped world's name, an SDF world or a map_server YAML")
+    p.add_argument("--height", type=float, help="height of the laser's scan plane [m] (default: from the robot description)")
+    p.add_argument("--log", help="instead: a CARMEN log or rosbag; build from its even scans, score the odd ones")
+    p.add_argument("--preset", default=DEFAULT_PRESET, help="preset for --log (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table (n/a values as null)")
+    args = p.parse_args(argv)
+    try:
+        if args.log:
+            from ..offline import build, open_records
+
+            config = load_preset(args.preset)
+            records, _ = open_records(args.log)
+            _, report = build(config, records, args.log, held_out=True)
+            values = report.held_out.as_dict()
+            rows, title = HELD_OUT_ROWS, "{} (preset {}): map from the even scans, scored on the odd ones".format(
+                args.log, config.preset)
+        else:
+            if not args.map or not args.world:
+                p.error("give a map and --world, or --log")
+            values = evaluate_against_world(args.map, args.world, args.height)
+            rows, title = TRUTH_ROWS, "{} against world {}".format(args.map, args.world)
+    except (ConfigError, MapFileError, WorldError, LogFormatError) as error:
+        print("evaluate_map: error: {}".format(error), file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(json_safe(values), indent=2))
+    else:
+        print(table(values, rows, title))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
