@@ -123,7 +123,7 @@ cat > "$BUILD/env.sh" <<ENV
 set +u
 ${ROS_SETUP:+. $ROS_SETUP}
 . "$WS/devel/setup.bash"
-export PATH="$VENV/bin:\$PATH"
+export PATH="$ROOT/scripts:$VENV/bin:\$PATH"   # the package's commands, then the venv's python
 export ROS_HOME="\${ROS_HOME:-$BUILD/ros_home}"
 export PYTHONDONTWRITEBYTECODE=1
 ENV

@@ -318,6 +318,9 @@ class NDTGrid:
         self._fits = np.zeros(capacity, dtype=np.int64)
         if config.cell_update == "exact":
             self._sums = np.zeros((capacity, 5))               # Σx, Σy, Σx², Σxy, Σy² (rel. origin)
+            self._terms = np.ones((0, 6))                      # per-point terms, reused scan to scan
+            size = config.cell_size
+            self._unscale = np.array([1.0, size, size, size * size, size * size, size * size])
         else:
             self._mean = np.zeros((capacity, 2))
             self._sigma = np.zeros((capacity, 2))
@@ -360,28 +363,38 @@ class NDTGrid:
 
     def _slots_for(self, keys: np.ndarray) -> np.ndarray:
         """Slots of the (unique, sorted) ``keys``, creating cells that do not exist yet."""
-        pos = np.searchsorted(self._index_keys, keys)
-        known = len(self._index_keys)
+        index_keys = self._index_keys
+        known = len(index_keys)
+        pos = np.searchsorted(index_keys, keys)
         if known:
-            candidates = self._index_keys[np.minimum(pos, known - 1)]
-            if np.array_equal(candidates, keys):     # the usual case: every cell exists
+            found = index_keys[np.minimum(pos, known - 1)] == keys
+            if found.all():                          # the usual case: every cell exists
                 return self._index_slots[pos]
-        found = np.zeros(len(keys), dtype=bool)
-        inside = pos < len(self._index_keys)
-        found[inside] = self._index_keys[pos[inside]] == keys[inside]
+        else:
+            found = np.zeros(len(keys), dtype=bool)
         slots = np.empty(len(keys), dtype=np.int64)
         slots[found] = self._index_slots[pos[found]]
         new = ~found
-        count_new = int(new.sum())
-        if count_new:
-            first = self._count
-            self._grow(first + count_new)
-            created = np.arange(first, first + count_new)
-            slots[new] = created
-            self._keys[created] = keys[new]
-            self._count += count_new
-            self._index_keys = np.insert(self._index_keys, pos[new], keys[new])
-            self._index_slots = np.insert(self._index_slots, pos[new], created)
+        count_new = int(np.count_nonzero(new))
+        first = self._count
+        self._grow(first + count_new)
+        created = np.arange(first, first + count_new)
+        slots[new] = created
+        self._keys[created] = keys[new]
+        self._count += count_new
+        # Merge the new keys into the sorted index: they go to pos + (how many new ones
+        # come before them); one mask serves both arrays.
+        destination = pos[new] + np.arange(count_new)
+        is_new = np.zeros(known + count_new, dtype=bool)
+        is_new[destination] = True
+        merged_keys = np.empty(known + count_new, dtype=np.int64)
+        merged_slots = np.empty(known + count_new, dtype=np.int64)
+        merged_keys[is_new] = keys[new]
+        merged_slots[is_new] = created
+        old = ~is_new
+        merged_keys[old] = index_keys
+        merged_slots[old] = self._index_slots
+        self._index_keys, self._index_slots = merged_keys, merged_slots
         return slots
 
     def keys_of(self, points: np.ndarray) -> np.ndarray:
@@ -436,8 +449,9 @@ class NDTGrid:
         merged = len(cell_starts) < len(run_keys)
         if self.config.cell_update == "exact":
             rel = scaled - floored               # within the cell, in cell units (0..1)
-            terms = np.empty((count, 6))
-            terms[:, 0] = 1.0
+            if len(self._terms) < count:         # a reusable buffer whose first column is 1
+                self._terms = np.ones((max(count, 2 * len(self._terms)), 6))
+            terms = self._terms[:count]
             terms[:, 1:3] = rel
             np.multiply(rel[:, 0], rel[:, 0], out=terms[:, 3])
             np.multiply(rel[:, 0], rel[:, 1], out=terms[:, 4])
@@ -445,10 +459,10 @@ class NDTGrid:
             sums = np.add.reduceat(terms, starts, axis=0)[run_order]
             if merged:
                 sums = np.add.reduceat(sums, cell_starts, axis=0)
-            sums *= np.array([1.0, size, size, size * size, size * size, size * size])  # back to m, m²
+            sums *= self._unscale                # back to m, m²
             self._n_seen[slots] += sums[:, 0].astype(np.int64)
             self._sums[slots] += sums[:, 1:]
-            self._changed[slots[self._n_seen[slots] >= self.config.min_points]] = True
+            self._changed[slots] = True          # (readers skip cells below min_points)
         else:
             run_counts = np.diff(starts, append=count)
             counts = run_counts[run_order]
@@ -570,6 +584,8 @@ class NDTGrid:
         """Slots whose drawn parameters changed since the last call."""
         changed = np.flatnonzero(self._changed[:self._count])
         self._changed[:self._count] = False
+        if self.config.cell_update == "exact":   # cells below min_points are not drawn yet
+            changed = changed[self._n_seen[changed] >= self.config.min_points]
         return changed
 
     def cell(self, ix: int, iy: int) -> Optional[GridCell]:

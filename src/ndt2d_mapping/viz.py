@@ -59,7 +59,11 @@ class MapFigure:
         self.collection = None
         self.path_line, = self.ax.plot([], [], "-", color="tab:orange", linewidth=1.0, label="path")
         self.robot_marker = None
+        self.status = self.ax.text(0.01, 0.99, "", transform=self.ax.transAxes, va="top", fontsize=8,
+                                   bbox=dict(facecolor="white", alpha=0.7, edgecolor="none"))
         self.view: Optional[Tuple[float, float, float, float]] = None
+        self._background = None      # the axes without the map, for redrawing only what changes
+        self._background_key = None
 
     def _grow_view(self, bounds: Optional[Tuple[float, float, float, float]], centre: Tuple[float, float]):
         if self.view is None:
@@ -101,7 +105,10 @@ class MapFigure:
             bounds = pb if bounds is None else (min(bounds[0], pb[0]), min(bounds[1], pb[1]),
                                                 max(bounds[2], pb[2]), max(bounds[3], pb[3]))
         self._grow_view(bounds, centre)
-        self.ax.set_title(self.title + ("\n" + subtitle if subtitle else ""), fontsize=10)
+        self.status.set_text(subtitle)
+
+    def _dynamic(self):
+        return [a for a in (self.collection, self.path_line, self.robot_marker, self.status) if a is not None]
 
     def draw_truth(self, segments: np.ndarray, circles: np.ndarray = None, color="0.55") -> None:
         """Draw the true surfaces under the map: (S, 4) segments and (M, 3) circles."""
@@ -115,12 +122,33 @@ class MapFigure:
                 offset_transform=self.ax.transData, facecolors="none", edgecolors=color, linewidths=0.7, zorder=0))
 
     def draw(self) -> None:
-        """Draw now (interactive backends) without blocking."""
-        self.figure.canvas.draw_idle()
-        self.figure.canvas.flush_events()
+        """Draw now, without blocking.  While the view stays the same only the map, path,
+        robot and status are drawn over a saved background (blitting); when it grows, the
+        whole figure is drawn again."""
+        canvas = self.figure.canvas
+        key = (self.ax.get_xlim(), self.ax.get_ylim(), canvas.get_width_height())
+        dynamic = self._dynamic()
+        if not getattr(canvas, "supports_blit", False):
+            canvas.draw_idle()
+            canvas.flush_events()
+            return
+        if self._background is None or key != self._background_key:
+            for artist in dynamic:
+                artist.set_visible(False)
+            canvas.draw()
+            self._background = canvas.copy_from_bbox(self.figure.bbox)
+            self._background_key = key
+            for artist in dynamic:
+                artist.set_visible(True)
+        else:
+            canvas.restore_region(self._background)
+        for artist in dynamic:
+            self.ax.draw_artist(artist)
+        canvas.blit(self.figure.bbox)
+        canvas.flush_events()
 
     def save(self, path: str) -> None:
-        """Write a PNG atomically."""
+        """Write a PNG atomically (a full drawing)."""
         from .mapfile import atomic_write
 
         with atomic_write(path, "wb") as stream:
@@ -140,7 +168,8 @@ def save_map_png(path: str, cells: CellArrays, k: float = 3.0, pose=None, path_x
     try:
         if truth is not None:
             figure.draw_truth(truth.segments(), truth.circles)
-        figure.update(cells, pose, path_xy, subtitle)
+        figure.update(cells, pose, path_xy)
+        figure.ax.set_title(title + ("\n" + subtitle if subtitle else ""), fontsize=10)
         # Fit the view to the map (not the initial 10 m square) for a saved picture.
         bounds = map_bounds(cells, k, margin=0.5)
         if bounds is not None:
@@ -160,12 +189,16 @@ def save_comparison_png(path: str, panels, truth=None, title: str = "", k: float
 
     from .mapfile import atomic_write
 
-    figure, axes = plt.subplots(1, len(panels), figsize=(panel_size * len(panels), panel_size * 1.05), dpi=110,
-                                squeeze=False)
-    bounds = None
-    if truth is not None:
-        bounds = truth.bounds()
-    for ax, (name, cells, path_xy) in zip(axes[0], panels):
+    bounds = truth.bounds() if truth is not None else None
+    aspect = (bounds[2] - bounds[0]) / max(1e-9, bounds[3] - bounds[1]) if bounds else 1.0
+    columns = len(panels) if aspect < 1.3 or len(panels) < 4 else 2   # wide worlds: two by two
+    rows = int(math.ceil(len(panels) / columns))
+    width = panel_size * (1.4 if columns == 2 else 1.0)
+    figure, axes = plt.subplots(rows, columns, figsize=(width * columns, width / max(aspect, 0.5) * rows + 0.6),
+                                dpi=110, squeeze=False)
+    for ax in axes.flat[len(panels):]:
+        ax.axis("off")
+    for ax, (name, cells, path_xy) in zip(axes.flat, panels):
         if truth is not None:
             segments = truth.segments()
             if len(segments):

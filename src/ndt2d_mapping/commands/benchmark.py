@@ -227,18 +227,30 @@ def bench_draw(count: int = 10000) -> None:
                        covariance_from_axes(sigma[:, 0], sigma[:, 1], beta), np.arange(count))
     figure = MapFigure()
     figure.update(cells, (30, 30, 0), None)
-    figure.figure.canvas.draw()
-    times = []
-    for _ in range(5):
-        t = time.perf_counter()
-        figure.update(cells, (30, 30, 0.1), None)
+    figure.draw()
+
+    def median_ms(action) -> float:
+        times = []
+        for step in range(5):
+            t = time.perf_counter()
+            action(step)
+            times.append(time.perf_counter() - t)
+        return 1000 * float(np.median(times))
+
+    def redraw(step):   # what the map window does each refresh while the view stays put
+        figure.update(cells, (30, 30, 0.1 * step), None, "{} cells".format(count))
+        figure.draw()
+
+    def full(step):     # a full drawing, as after the view grew
+        figure.update(cells, (30, 30, 0.1 * step), None)
         figure.figure.canvas.draw()
-        times.append(time.perf_counter() - t)
+
+    fast, slow = median_ms(redraw), median_ms(full)
     figure.close()
-    ms = 1000 * float(np.median(times))
-    report("redraw_ms/{}".format(count), ms, "redraw of {:,} ellipses as the map window draws them (one "
-                                              "EllipseCollection, filled, Agg, 800x800 px): {:.1f} ms (median of "
-                                              "5)".format(count, ms))
+    report("redraw_ms/{}".format(count), fast, "redraw of {:,} ellipses by the map window (one filled "
+           "EllipseCollection over the saved background, Agg, 800x800 px): {:.1f} ms; a full drawing of the figure "
+           "{:.1f} ms (medians of 5)".format(count, fast, slow))
+    RESULTS["full_draw_ms/{}".format(count)] = slow
 
 
 def bench_memory(scans) -> None:
