@@ -165,7 +165,8 @@ def test_carmen_to_bag_command(tmp_path, capsys):
     assert "missing.log" in capsys.readouterr().err
     assert carmen_to_bag_command.main([log_path, bag_path, "--fov", "7"]) == 2
     assert "--fov" in capsys.readouterr().err
-    nowhere = str(tmp_path / "no" / "such" / "dir" / "out.bag")
+    (tmp_path / "a_file").write_text("not a folder")
+    nowhere = str(tmp_path / "a_file" / "out.bag")       # its folder cannot exist
     assert carmen_to_bag_command.main([log_path, nowhere]) == 2
     assert "cannot write" in capsys.readouterr().err
     # --fov in radians with the log's no-return range (PARAM robot_front_laser_max 40).
@@ -338,3 +339,27 @@ def test_garbage_after_a_bag_header(tmp_path):
         with pytest.raises(LogFormatError) as caught:
             list(bag_records(str(path), keep_partial=keep, log=BagLog()))
         assert str(path) in str(caught.value)
+
+
+def test_coarse_log_timestamps_get_a_synthetic_clock(tmp_path):
+    """Some logs print times with six significant digits (1.13486e+09: a 10,000 s
+    resolution); the bag then gets one message every 0.05 s, in the log's order."""
+    lines = []
+    for line in carmen_lines(count=6):
+        parts = line.split()
+        if parts[0] in ("FLASER", "ODOM"):
+            parts[-3] = "1.13486e+09"     # the ipc timestamp, as in such logs
+        lines.append(" ".join(parts))
+    log_path = write_log(tmp_path / "coarse.log", lines)
+    bag_path = str(tmp_path / "coarse.bag")
+    log, scans = carmen_to_bag(log_path, bag_path)
+    assert scans == 6 and log.synthetic_clock == 0.05
+    with rosbag.Bag(bag_path) as bag:
+        laser = [t.to_sec() for _, _, t in bag.read_messages(topics=["/laser"])]
+        odom = [t.to_sec() for _, _, t in bag.read_messages(topics=["/odom"])]
+    # Messages alternate ODOM, FLASER: the k-th scan is message 2k + 1 (0-based).
+    np.testing.assert_allclose(np.array(laser) - odom[0], 0.05 * (2 * np.arange(6) + 1), atol=1e-6)
+    assert len(list(bag_records(bag_path))) == 6
+    # A log with good timestamps keeps them.
+    good, _ = carmen_to_bag(write_log(tmp_path / "good.log", carmen_lines(count=3)), str(tmp_path / "good.bag"))
+    assert good.synthetic_clock is None

@@ -71,6 +71,7 @@ class CarmenLog:
     skipped: Dict[str, int] = field(default_factory=dict)
     lines: int = 0
     error: Optional[str] = None
+    synthetic_clock: Optional[float] = None   # carmen_to_bag: the time step it stamped messages with
 
 
 def open_log(path: str):
@@ -233,3 +234,15 @@ def laser_pose(record: CarmenScan, pose: str = "corrected", params: Optional[Dic
     if laser_offset is None:
         laser_offset = 0.0 if pose == "corrected" else laser_offset_from_params(params or {})
     return np.array([x + laser_offset * math.cos(theta), y + laser_offset * math.sin(theta), theta])
+
+
+def timestamps_usable(path: str, keep_partial: bool = True) -> bool:
+    """Whether the FLASER/ODOM timestamps of a log can serve as a clock: increasing
+    from message to message (95 % of steps), no step over a minute.  Some logs print
+    them with six significant digits (e.g. ``1.13486e+09``: a 10,000 s resolution)."""
+    stamps = [r.scan.stamp if isinstance(r, CarmenScan) else r.stamp
+              for r in read_carmen(path, keep_partial=keep_partial) if isinstance(r, (CarmenScan, CarmenOdom))]
+    if len(stamps) < 2:
+        return True
+    steps = np.diff(np.asarray(stamps, dtype=float))
+    return bool(np.mean(steps > 0) >= 0.95 and steps.max() <= 60.0)

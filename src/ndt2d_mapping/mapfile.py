@@ -59,22 +59,20 @@ TRAJECTORY_COLUMNS = ["x", "y", "yaw"]
 
 
 @contextmanager
-def atomic_write(path: str, mode: str = "w"):
-    """Open a temporary file beside ``path``; on success fsync and rename it over
-    ``path``, on failure remove it (``path`` is left as it was)."""
+def atomic_path(path: str):
+    """A temporary path beside ``path`` to write to; on success it is renamed over
+    ``path`` (with the target's permissions, or rw-r--r--), on failure removed, and
+    ``path`` is left as it was."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     handle, temporary = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
+    os.close(handle)
     try:
-        # mkstemp makes the file private (0600); give it the target's mode, or rw-r--r--.
-        try:
+        try:   # mkstemp makes the file private (0600)
             os.chmod(temporary, os.stat(path).st_mode & 0o777)
         except OSError:
             os.chmod(temporary, 0o644)
-        with os.fdopen(handle, mode) as stream:
-            yield stream
-            stream.flush()
-            os.fsync(stream.fileno())
+        yield temporary
         os.replace(temporary, path)
     except BaseException:
         try:
@@ -82,6 +80,17 @@ def atomic_write(path: str, mode: str = "w"):
         except OSError:
             pass
         raise
+
+
+@contextmanager
+def atomic_write(path: str, mode: str = "w"):
+    """A stream to a temporary file beside ``path``, flushed to disk and renamed over
+    ``path`` on success (see :func:`atomic_path`)."""
+    with atomic_path(path) as temporary:
+        with open(temporary, mode) as stream:
+            yield stream
+            stream.flush()
+            os.fsync(stream.fileno())
 
 
 def _number(value: float) -> str:

@@ -79,19 +79,28 @@ def beam_times(scan: ScanData) -> np.ndarray:
     return scan.stamp + scan.time_increment * np.arange(len(scan.ranges))
 
 
-_DIRECTION_CACHE: dict = {}
+_GEOMETRY_CACHE: dict = {}
+
+
+def _beam_geometry(scan: ScanData) -> Tuple[np.ndarray, np.ndarray]:
+    """(angles (N,), unit directions (N, 2)) of the beams, cached per scan geometry and
+    read-only."""
+    key = (scan.angle_min, scan.angle_increment, len(scan.ranges))
+    geometry = _GEOMETRY_CACHE.get(key)
+    if geometry is None:
+        if len(_GEOMETRY_CACHE) > 64:
+            _GEOMETRY_CACHE.clear()
+        angles = beam_angles(scan)
+        directions = np.column_stack([np.cos(angles), np.sin(angles)])
+        angles.flags.writeable = False
+        directions.flags.writeable = False
+        geometry = _GEOMETRY_CACHE[key] = (angles, directions)
+    return geometry
 
 
 def beam_directions(scan: ScanData) -> np.ndarray:
-    """(N, 2) unit vectors (cos α_i, sin α_i) of the beams, cached per scan geometry."""
-    key = (scan.angle_min, scan.angle_increment, len(scan.ranges))
-    directions = _DIRECTION_CACHE.get(key)
-    if directions is None:
-        if len(_DIRECTION_CACHE) > 64:
-            _DIRECTION_CACHE.clear()
-        angles = beam_angles(scan)
-        directions = _DIRECTION_CACHE[key] = np.column_stack([np.cos(angles), np.sin(angles)])
-    return directions
+    """(N, 2) unit vectors (cos α_i, sin α_i) of the beams (cached, read-only)."""
+    return _beam_geometry(scan)[1]
 
 
 def polar_to_local(ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -139,24 +148,9 @@ def scan_points(scan: ScanData, poses, valid: np.ndarray = None) -> Tuple[np.nda
     # every beam (invalid ranges as 0), then the valid ones are kept: one selection.
     if not every:
         ranges = np.where(valid, ranges, 0.0)
-    heading = poses[:, 2] + _angles(scan)
+    heading = poses[:, 2] + _beam_geometry(scan)[0]
     points = np.empty((len(ranges), 2))
     np.multiply(ranges, np.cos(heading), out=points[:, 0])
     np.multiply(ranges, np.sin(heading), out=points[:, 1])
     points += poses[:, 0:2]
     return (points if every else points[index]), index
-
-
-_ANGLE_CACHE: dict = {}
-
-
-def _angles(scan: ScanData) -> np.ndarray:
-    """:func:`beam_angles`, cached per scan geometry (read-only)."""
-    key = (scan.angle_min, scan.angle_increment, len(scan.ranges))
-    angles = _ANGLE_CACHE.get(key)
-    if angles is None:
-        if len(_ANGLE_CACHE) > 64:
-            _ANGLE_CACHE.clear()
-        angles = _ANGLE_CACHE[key] = beam_angles(scan)
-        angles.flags.writeable = False
-    return angles

@@ -27,7 +27,13 @@ def main(argv=None) -> int:
     p.add_argument("--keep-partial", action="store_true", help="on a corrupt line, keep what came before it")
     p.add_argument("--laser-topic", default="/laser")
     p.add_argument("--odom-topic", default="/odom")
+    p.add_argument("--time-step", type=float,
+                   help="stamp message i of the log time-step s after message i-1 instead of using the log's "
+                        "timestamps (done anyway, at 0.05 s, when they cannot serve as a clock)")
     args = p.parse_args(argv)
+    if args.time_step is not None and not (0 < args.time_step < 3600):
+        print("carmen_to_bag: error: --time-step must be a positive number of seconds", file=sys.stderr)
+        return 2
     from ..nodes.bag_io import carmen_to_bag
 
     geometry = LaserGeometry(fov=args.fov, range_max=None) if args.fov else None
@@ -37,7 +43,7 @@ def main(argv=None) -> int:
     bar = Progress("converting", None, unit=" messages")
     try:
         log, scans = carmen_to_bag(args.log, args.bag, args.pose, geometry, args.keep_partial, args.laser_topic,
-                            args.odom_topic, progress=bar.update)
+                                   args.odom_topic, progress=bar.update, time_step=args.time_step)
     except LogFormatError as error:
         print("carmen_to_bag: error: {}".format(error), file=sys.stderr)
         return 2
@@ -47,6 +53,9 @@ def main(argv=None) -> int:
     bar.close()
     print("wrote {} ({} scans on {}, odometry on {}, /tf, /tf_static) from {} lines".format(
         args.bag, scans, args.laser_topic, args.odom_topic, log.lines))
+    if log.synthetic_clock:
+        print("message times: one every {} s in the log's order (its own timestamps {})".format(
+            log.synthetic_clock, "were overridden" if args.time_step else "do not increase from message to message"))
     if log.skipped:
         print("skipped message types: " + ", ".join("{} x{}".format(k, v) for k, v in log.skipped.items()))
     if log.error:

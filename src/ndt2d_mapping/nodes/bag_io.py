@@ -20,8 +20,10 @@ from nav_msgs.msg import Odometry as OdometryMsg
 from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
-from ..carmen import CarmenLog, CarmenOdom, CarmenScan, LaserGeometry, laser_offset_from_params, laser_pose, read_carmen
+from ..carmen import (CarmenLog, CarmenOdom, CarmenScan, LaserGeometry, laser_offset_from_params, laser_pose,
+                      read_carmen, timestamps_usable)
 from ..errors import LogFormatError
+from ..mapfile import atomic_path
 from ..mapping import compose, ray_poses
 from ..poses import PoseHistory, PoseOutOfRange
 from . import conversions
@@ -213,7 +215,7 @@ def _tf_poses(buffer, fixed_frame: str, scan) -> np.ndarray:
 
 def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometry: Optional[LaserGeometry] = None,
                   keep_partial: bool = False, laser_topic: str = "/laser", odom_topic: str = "/odom",
-                  progress=None) -> Tuple[CarmenLog, int]:
+                  progress=None, time_step: Optional[float] = None) -> Tuple[CarmenLog, int]:
     """Write a CARMEN log as a rosbag: ``laser_topic`` (LaserScan, frame ``laser``),
     ``odom_topic`` (Odometry odom → base_footprint, from the ODOM lines), /tf
     odom → base_footprint at each scan and a latched /tf_static base_footprint → laser
@@ -225,14 +227,29 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
     the offset); with ``pose='odometry'`` the scan's odometry pose, the robot's centre,
     as base_footprint.  The bag is written beside ``bag_path`` and renamed over it when
     complete, so a failed conversion leaves no partial bag.  Returns what reading found
-    and the number of scans."""
+    and the number of scans.
+
+    Message times: the log's timestamps, unless they cannot serve as a clock (see
+    :func:`~ndt2d_mapping.carmen.timestamps_usable`) or ``time_step`` is given: then
+    message i of the log (ODOM or FLASER) is stamped ``time_step`` s after message i − 1
+    (default 0.05 s), and ``log.synthetic_clock`` is set."""
     if pose not in ("corrected", "odometry"):
         raise ValueError("pose must be 'corrected' or 'odometry', got {!r}".format(pose))
     log = CarmenLog()
     count = 0
     scans = 0
-    temporary = bag_path + ".part"
-    try:
+    if time_step is None and not timestamps_usable(log_path):
+        time_step = 0.05
+    log.synthetic_clock = time_step
+    clock = {"t": None}
+
+    def stamp_of(raw: float) -> float:
+        if time_step is None:
+            return raw
+        clock["t"] = (raw if raw > 0 else 1.0) if clock["t"] is None else clock["t"] + time_step
+        return clock["t"]
+
+    with atomic_path(bag_path) as temporary:
         with rosbag.Bag(temporary, "w") as bag:
             static_written = False
             for record in read_carmen(log_path, geometry, keep_partial, log):
@@ -240,7 +257,7 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
                 if progress is not None and count % 200 == 0:
                     progress(count)
                 if isinstance(record, CarmenOdom):
-                    stamp = rospy.Time.from_sec(record.stamp)
+                    stamp = rospy.Time.from_sec(stamp_of(record.stamp))
                     msg = OdometryMsg()
                     msg.header.stamp = stamp
                     msg.header.frame_id = "odom"
@@ -253,6 +270,7 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
                 if not isinstance(record, CarmenScan):
                     continue
                 scan = record.scan
+                scan.stamp = stamp_of(scan.stamp)
                 stamp = rospy.Time.from_sec(scan.stamp)
                 mounting = laser_offset_from_params(log.params)
                 if not static_written:
@@ -275,11 +293,4 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
                 msg.ranges = [float(r) for r in scan.ranges]
                 bag.write(laser_topic, msg, stamp)
                 scans += 1
-        os.replace(temporary, bag_path)
-    except BaseException:
-        try:
-            os.unlink(temporary)
-        except OSError:
-            pass
-        raise
     return log, scans

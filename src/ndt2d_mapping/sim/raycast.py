@@ -7,12 +7,12 @@ from typing import Optional
 
 import numpy as np
 
-from .simulation import _quiet_stdout
+from .simulation import PyBulletClient, _quiet_stdout
 from .static_geometry import tile_meshes
 from .world import World
 
 
-class RayCaster:
+class RayCaster(PyBulletClient):
     """The static shapes of ``world`` in a PyBullet client of their own."""
 
     def __init__(self, world: World):
@@ -48,19 +48,6 @@ class RayCaster:
                 hits.append(np.array([r[3][:2] for r, h in zip(results, hit) if h]))
         return np.vstack(hits) if hits else np.zeros((0, 2))
 
-    def close(self) -> None:
-        if self._client is not None:
-            try:
-                self._p.disconnect(physicsClientId=self._client)
-            except self._p.error:
-                pass
-            self._client = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def subsample_path(path: np.ndarray, spacing: float = 0.5, max_poses: Optional[int] = None) -> np.ndarray:

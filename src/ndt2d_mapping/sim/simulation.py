@@ -109,7 +109,29 @@ def _yaw_quat(yaw: float) -> List[float]:
     return [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]
 
 
-class Simulation:
+class PyBulletClient:
+    """Owns a PyBullet physics client (``self._p``, ``self._client``): :meth:`close`
+    disconnects it, and the object is a context manager."""
+
+    _p = None
+    _client = None
+
+    def close(self) -> None:
+        if self._client is not None and self._client >= 0:
+            try:
+                self._p.disconnect(physicsClientId=self._client)
+            except self._p.error:
+                pass
+        self._client = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class Simulation(PyBulletClient):
     """A robot described by URDF in a :class:`World`, stepped at ``physics_rate``.
 
     Use :meth:`set_command` for /cmd_vel and call :meth:`step` repeatedly; each call
@@ -513,19 +535,6 @@ class Simulation:
                 outputs.append(out)
         return outputs
 
-    def close(self):
-        if self._client is not None and self._client >= 0:
-            try:
-                self._p.disconnect(physicsClientId=self._client)
-            except self._p.error:
-                pass
-            self._client = None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def _yaw_matrix(yaw: float) -> np.ndarray:
