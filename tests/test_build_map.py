@@ -8,7 +8,6 @@ import math
 import os
 
 import numpy as np
-import pytest
 
 from ndt2d_mapping.commands import build_map
 from ndt2d_mapping.mapfile import load_map

@@ -36,12 +36,12 @@ DEBIAN_PKGS="ros-core python3-rospy python3-roslaunch python3-rostest python3-ro
   python3-rosgraph-msgs python3-rostopic python3-rosservice python3-rosnode python3-rosparam
   ros-std-srvs ros-sensor-msgs ros-nav-msgs ros-geometry-msgs ros-visualization-msgs
   ros-robot-state-publisher catkin librostest-dev
-  python3-venv python3-dev python3-yaml python3-setuptools cmake g++"
+  python3-venv python3-dev python3-yaml python3-setuptools python3-tk cmake g++"
 # The same for ROS Noetic on Ubuntu 20.04.
 NOETIC_PKGS="ros-noetic-ros-base ros-noetic-robot-state-publisher ros-noetic-tf2-ros
   ros-noetic-rostest ros-noetic-visualization-msgs ros-noetic-nav-msgs ros-noetic-sensor-msgs
   ros-noetic-std-srvs ros-noetic-diagnostic-msgs ros-noetic-rosbag ros-noetic-xacro
-  python3-venv python3-dev"
+  python3-venv python3-dev python3-tk"
 
 missing_dpkg() {  # prints the packages of "$@" that dpkg does not have installed
   local p

@@ -20,7 +20,7 @@ import numpy as np
 from .mapping import MappingConfig, compose, load_preset, ray_poses
 from .metrics import GroundTruthScores, score_against_truth, visible_surface_samples
 from .poses import PoseHistory
-from .route import RouteConfig, RouteFollower, load_route, route_length
+from .route import RouteConfig, RouteFollower, load_route
 from .scan import ScanData
 from .session import MappingSession
 from .sim.config import SimulatorConfig
@@ -83,7 +83,6 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
     session = MappingSession(config, "odom")
     history = PoseHistory(max_age=5.0)
     true_path: List[tuple] = []
-    total = route_length(waypoints)
     with Simulation(world_obj, urdf, sim_config, spawn=spawn, geometry=geometry) as sim:
         control_every = max(1, int(round(sim_config.physics_rate / CONTROL_RATE)))
         latest = None

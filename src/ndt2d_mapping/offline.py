@@ -9,7 +9,6 @@ score).
 from __future__ import annotations
 
 import math
-import os
 import time
 import zlib
 from dataclasses import dataclass, field

@@ -7,7 +7,6 @@ three write the same files and report the same numbers.
 from __future__ import annotations
 
 import os
-from dataclasses import asdict
 from typing import Any, Dict, List, Optional
 
 import numpy as np

@@ -63,7 +63,7 @@ def bench_sim(seconds: float = 60.0) -> None:
             steps = int(seconds * sim.config.physics_rate)
             started = time.perf_counter()
             for i in range(steps):
-                out = sim.step()
+                sim.step()
                 if i % 12 == 0:
                     sim.set_command(*follower.command(sim.time, sim.odometry().pose))
             wall = time.perf_counter() - started

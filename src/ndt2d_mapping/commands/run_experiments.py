@@ -15,7 +15,7 @@ import sys
 import time
 from typing import Dict, List
 
-from ..experiments import PRESETS, WORLDS, run_mapping, stops_for
+from ..experiments import PRESETS, WORLDS, run_mapping
 
 DOC = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "..", "docs", "experiments.md"))
 COLUMNS = [

@@ -420,9 +420,9 @@ def main():
                 elif params["snapshot_period"] and due["snapshot"]():
                     window.save(snapshot_path)
             if window is not None and backend != "Agg":
-                import matplotlib.pyplot as plt
-
-                plt.pause(0.05)
+                # Let the GUI handle its events; unlike plt.pause this does not force a
+                # full redraw, so the window keeps redrawing only the map over its background.
+                window.figure.canvas.start_event_loop(0.05)
             else:
                 time.sleep(0.05)
     except rospy.ROSInterruptException:
