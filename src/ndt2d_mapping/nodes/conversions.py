@@ -35,10 +35,10 @@ def odometry_msg(odom, frame_id: str, child_frame_id: str) -> OdometryMsg:
     msg.pose.pose.position.x = x
     msg.pose.pose.position.y = y
     msg.pose.pose.orientation = yaw_to_quaternion(yaw)
-    msg.pose.covariance = [float(v) for v in np.asarray(odom.pose_covariance).reshape(36)]
+    msg.pose.covariance = np.asarray(odom.pose_covariance, dtype=float).reshape(36).tolist()
     msg.twist.twist.linear.x = odom.linear
     msg.twist.twist.angular.z = odom.angular
-    msg.twist.covariance = [float(v) for v in np.asarray(odom.twist_covariance).reshape(36)]
+    msg.twist.covariance = np.asarray(odom.twist_covariance, dtype=float).reshape(36).tolist()
     return msg
 
 

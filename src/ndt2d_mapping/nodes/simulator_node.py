@@ -101,8 +101,29 @@ class SimulatorNode:
                              odom.pose_covariance * 0, odom.twist_covariance * 0)
             self.truth_pub.publish(conversions.odometry_msg(truth, self.world_frame, self.base_frame))
 
+    @staticmethod
+    def _own_clock() -> bool:
+        """With use_sim_time, rospy subscribes every node to /clock - this one too, which
+        would send each of its own clock messages back to itself.  Drop that subscription
+        and set rospy's time directly from the simulation instead (rospy internals, guarded:
+        if they are not there the subscription simply stays)."""
+        try:
+            import rospy.impl.simtime as simtime
+            import rospy.rostime as rostime
+
+            if getattr(simtime, "_clock_sub", None) is None:
+                return False
+            simtime._clock_sub.unregister()
+            simtime._clock_sub = None
+            return callable(getattr(rostime, "_set_rostime", None))
+        except Exception:  # noqa: BLE001 - an optimisation only
+            return False
+
     def spin(self):
         sim = self.sim
+        own_clock = self._own_clock()
+        if own_clock:
+            import rospy.rostime as rostime
         rtf = sim.config.real_time_factor
         anchor_wall, anchor_sim = time.monotonic(), sim.time
         warned = 0
@@ -126,7 +147,10 @@ class SimulatorNode:
                 continue
             out = sim.step()
             if out.clock:
-                self.clock_pub.publish(Clock(clock=conversions.stamp(out.time)))
+                stamp = conversions.stamp(out.time)
+                if own_clock:
+                    rostime._set_rostime(stamp)
+                self.clock_pub.publish(Clock(clock=stamp))
             if out.odometry is not None:
                 self._publish_odometry(out.odometry)
             if out.scan is not None:

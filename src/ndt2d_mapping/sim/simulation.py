@@ -149,6 +149,11 @@ class Simulation(PyBulletClient):
         self.config = config
         self.geometry = geometry or read_drive_geometry(urdf_xml)
         self.spawn = tuple(spawn if spawn is not None else config.spawn)
+        self._noise = config.effective_noise
+        self._pose_covariance_template = np.diag([0.0, 0.0, 1e6, 1e6, 1e6, 0.0])
+        v_var = max(self._noise.wheel_slip_stddev ** 2 * 0.02, 1e-9)
+        w_var = max(2 * v_var / self.geometry.wheel_separation ** 2, 1e-9)
+        self._twist_covariance_constant = np.diag([v_var, 1e6, 1e6, 1e6, 1e6, w_var])
         self._rng = np.random.default_rng(config.seed)
         with _quiet_stdout():
             self._client = pybullet.connect(pybullet.GUI if config.gui else pybullet.DIRECT)
@@ -372,7 +377,7 @@ class Simulation(PyBulletClient):
         travel_left = (left - self._wheel_angles[0]) * g.wheel_radius     # m
         travel_right = (right - self._wheel_angles[1]) * g.wheel_radius
         self._wheel_angles = (left, right)
-        noise = self.config.effective_noise
+        noise = self._noise
         if noise.wheel_slip_stddev > 0:
             slip_left, slip_right = self._rng.normal(0.0, noise.wheel_slip_stddev, 2)
             travel_left += slip_left * math.sqrt(abs(travel_left))
@@ -407,19 +412,19 @@ class Simulation(PyBulletClient):
                         self._pose_covariance(), self._twist_covariance())
 
     def _pose_covariance(self) -> np.ndarray:
-        noise = self.config.effective_noise
+        """6×6 pose covariance: x, y and yaw grow with the distance travelled (random
+        wheel slip, systematic drift); z, roll and pitch are not observed (1e6)."""
+        noise = self._noise
         s = self._odom_travel
         slip_var = noise.wheel_slip_stddev ** 2 * s        # per wheel, m²
-        xy_var = max(slip_var / 2.0, 1e-9)
-        yaw_var = max(2.0 * slip_var / self.geometry.wheel_separation ** 2 + (noise.yaw_drift * s) ** 2, 1e-9)
-        cov = np.diag([xy_var, xy_var, 1e6, 1e6, 1e6, yaw_var])
+        cov = self._pose_covariance_template.copy()
+        cov[0, 0] = cov[1, 1] = max(slip_var / 2.0, 1e-9)
+        cov[5, 5] = max(2.0 * slip_var / self.geometry.wheel_separation ** 2 + (noise.yaw_drift * s) ** 2, 1e-9)
         return cov
 
     def _twist_covariance(self) -> np.ndarray:
-        noise = self.config.effective_noise
-        v_var = max((noise.wheel_slip_stddev ** 2) * 0.02, 1e-9)
-        w_var = max(2 * v_var / self.geometry.wheel_separation ** 2, 1e-9)
-        return np.diag([v_var, 1e6, 1e6, 1e6, 1e6, w_var])
+        """6×6 twist covariance (constant; a copy)."""
+        return self._twist_covariance_constant.copy()
 
     def odometry(self) -> Odometry:
         """The latest odometry (as of the last odometry update)."""
@@ -488,8 +493,9 @@ class Simulation(PyBulletClient):
         results = self._p.rayTestBatch(np.ascontiguousarray(starts), np.ascontiguousarray(ends),
                                        collisionFilterMask=WORLD_GROUP,
                                        numThreads=laser.ray_threads, physicsClientId=self._client)
-        hit = np.fromiter((r[0] >= 0 for r in results), dtype=bool, count=len(results))
-        fraction = np.fromiter((r[2] for r in results), dtype=float, count=len(results))
+        # One pass over PyBullet's tuples: the hit fraction, or -1 where nothing was hit.
+        fraction = np.fromiter((r[2] if r[0] >= 0 else -1.0 for r in results), dtype=float, count=len(results))
+        hit = fraction >= 0.0
         ranges = laser.range_min + fraction * (laser.range_max - laser.range_min)
         if laser.range_noise_stddev > 0:
             ranges = ranges + self._rng.normal(0.0, laser.range_noise_stddev, len(ranges))
