@@ -5,7 +5,9 @@
   <arg name="preset" default="default"/>
   <arg name="gui" default="false"/>
   <arg name="show_window" default="false"/>
-  <arg name="real_time_factor" default="0"/>
+  <!-- 8x real time: much faster and the route driver and the mapper, Python nodes sharing
+       the machine with the simulator, fall behind it and the robot's turns get sloppy -->
+  <arg name="real_time_factor" default="8"/>
   <arg name="stop_and_scan" default="false"/>
   <arg name="rolling_scan" default="true"/>
   <arg name="ideal_odometry" default="false"/>
