@@ -397,11 +397,6 @@ class NDTGrid:
         self._index_keys, self._index_slots = merged_keys, merged_slots
         return slots
 
-    def keys_of(self, points: np.ndarray) -> np.ndarray:
-        """(N,) int64 cell keys of (N, 2) points."""
-        cells = np.floor(points / self.config.cell_size).astype(np.int64)
-        return ((cells[:, 0] + _OFFSET) << _SHIFT) | (cells[:, 1] + _OFFSET)
-
     def slot_of(self, ix: int, iy: int) -> Optional[int]:
         key = ((ix + _OFFSET) << _SHIFT) | (iy + _OFFSET)
         pos = int(np.searchsorted(self._index_keys, key))

@@ -44,11 +44,6 @@ def _quiet_stdout():
         os.close(fd)
 
 
-def wrap_angle(angle):
-    """Angle(s) wrapped to [-π, π)."""
-    return (np.asarray(angle) + math.pi) % (2 * math.pi) - math.pi
-
-
 @dataclass
 class Odometry:
     """Odometry at one instant: pose in ``odom``, twist in ``base_footprint``.
@@ -301,13 +296,9 @@ class Simulation(PyBulletClient):
         self._odom_twist = (0.0, 0.0)
         self._odom_time = self.time
         self._odom_travel = 0.0
-        self._wheel_angles = tuple(self._read_wheels())
+        self._wheel_angles = tuple(self.wheel_states()[0])
         self._scan = None
         self._next_scan_time = self.time + self._scan_period
-
-    def _read_wheels(self) -> np.ndarray:
-        states = self._p.getJointStates(self._robot, self._wheels, physicsClientId=self._client)
-        return np.array([states[0][0], states[1][0]])
 
     def _footprint_transform(self) -> Tuple[tuple, tuple]:
         """(position (3,), quaternion (4,)) of ``base_footprint`` in the world.
@@ -541,11 +532,6 @@ class Simulation(PyBulletClient):
                 outputs.append(out)
         return outputs
 
-
-
-def _yaw_matrix(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _matrix_to_quat(m: np.ndarray) -> List[float]:
