@@ -86,7 +86,9 @@ class SimulatorIntegration(unittest.TestCase):
         self.wait_sim(1.0)
         with self.lock:
             second = self.clock
-        self.assertGreaterEqual(second - first, 1.0)
+        # Our /clock callback and rospy's own may see a tick in either order: allow one
+        # clock period (50 Hz) less.
+        self.assertGreaterEqual(second - first, 1.0 - 0.02 - 1e-9)
 
     def test_2_drive_through_cmd_vel(self):
         self.reset()
