@@ -5,8 +5,8 @@
 #     Debian's own ROS 1 packages (ros_comm 1.15) are installed with apt-get (sudo when
 #     not root).  Nothing is installed when everything is already there.
 #  2. A venv on /usr/bin/python3 with the system site packages (so it sees rospy),
-#     holding the pinned PyPI packages of requirements.txt (and xacro when the system
-#     has none).
+#     holding the pinned PyPI packages of requirements.txt, requirements-nodeps.txt
+#     (gtsam, without its declared dependencies) and xacro when the system has none.
 #  3. A catkin workspace in .build/ws whose src/ links this repository, built with
 #     catkin_make under the venv's python.
 #  4. .build/env.sh, which every make target sources: ROS, workspace, venv first on PATH.
@@ -80,7 +80,7 @@ fi
 
 # ---------------------------------------------------------------- 2. venv
 stamp_of() { cat "$@" 2>/dev/null | sha1sum | cut -c1-16; }
-REQ_STAMP=$(stamp_of "$ROOT/requirements.txt")
+REQ_STAMP=$(stamp_of "$ROOT/requirements.txt" "$ROOT/requirements-nodeps.txt")
 if [ ! -x "$VENV/bin/python" ]; then
   say "creating the venv $VENV on /usr/bin/python3 (with system site packages)"
   /usr/bin/python3 -m venv --system-site-packages "$VENV"
@@ -88,6 +88,8 @@ fi
 if [ "$(cat "$VENV/.requirements-stamp" 2>/dev/null)" != "$REQ_STAMP" ]; then
   say "installing the pinned PyPI packages (requirements.txt)"
   "$VENV/bin/python" -m pip install -q --disable-pip-version-check -r "$ROOT/requirements.txt" 2> >(grep -v "is ignored: it is neither" >&2)
+  "$VENV/bin/python" -m pip install -q --disable-pip-version-check --no-deps -r "$ROOT/requirements-nodeps.txt" 2> >(grep -v "is ignored: it is neither" >&2)
+  "$VENV/bin/python" -c 'import gtsam; gtsam.Pose2(0, 0, 0)' || die "gtsam does not import in the venv (see requirements-nodeps.txt)"
   # xacro: ROS Noetic ships a ROS 1 xacro; Debian has none, so PyPI's is used.  The
   # robot description uses relative includes only, so both flavours read it.
   if ! ( [ -n "$ROS_SETUP" ] && . "$ROS_SETUP" && "$VENV/bin/python" -c 'import xacro' ) 2>/dev/null; then
