@@ -26,6 +26,7 @@ from typing import Dict
 import numpy as np
 
 from .ndt import CellArrays
+from .ndt.score import CellLookup
 from .occupancy import map_bounds, occupancy_grid_size
 
 
@@ -118,46 +119,6 @@ def cells_without_surface(index: np.ndarray, cell_size: float, footprint, margin
         crosses = (near <= c[None, :, 2]) & (far >= c[None, :, 2])
         empty &= ~crosses.any(axis=1)
     return empty
-
-
-# --------------------------------------------------------------------- ellipse lookups
-class CellLookup:
-    """Finds, for points, the cells around them (3×3 neighbourhood) and their Mahalanobis
-    distances, with one sorted-key search per neighbour offset (vectorised)."""
-
-    def __init__(self, cells: CellArrays, cell_size: float):
-        self.cells = cells
-        self.cell_size = cell_size
-        keys = self._keys(cells.index)
-        order = np.argsort(keys)
-        self.keys, self.order = keys[order], order
-        self.inverse = np.linalg.inv(cells.covariance) if len(cells) else np.zeros((0, 2, 2))
-
-    @staticmethod
-    def _keys(index: np.ndarray) -> np.ndarray:
-        return (index[:, 0].astype(np.int64) + (1 << 30)) * (1 << 31) + (index[:, 1].astype(np.int64) + (1 << 30))
-
-    def min_mahalanobis2(self, points: np.ndarray) -> np.ndarray:
-        """(N,) the smallest squared Mahalanobis distance from each point to the cells of
-        its 3×3 neighbourhood (inf where there is none)."""
-        points = np.asarray(points, dtype=float).reshape(-1, 2)
-        best = np.full(len(points), np.inf)
-        if not len(self.keys) or not len(points):
-            return best
-        base = np.floor(points / self.cell_size).astype(np.int64)
-        for ox in (-1, 0, 1):
-            for oy in (-1, 0, 1):
-                keys = self._keys(base + (ox, oy))
-                pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-                found = self.keys[pos] == keys
-                if not found.any():
-                    continue
-                slot = self.order[pos[found]]
-                d = points[found] - self.cells.mean[slot]
-                inv = self.inverse[slot]
-                m2 = inv[:, 0, 0] * d[:, 0] ** 2 + 2 * inv[:, 0, 1] * d[:, 0] * d[:, 1] + inv[:, 1, 1] * d[:, 1] ** 2
-                best[found] = np.minimum(best[found], m2)
-        return best
 
 
 # --------------------------------------------------------------------- scores

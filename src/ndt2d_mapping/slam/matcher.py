@@ -1,0 +1,401 @@
+"""NDT scan-to-map registration (Biber & Straßer 2003; Magnusson 2009): Newton's method on
+(x, y, θ) with the analytic gradient and Hessian of :class:`~ndt2d_mapping.ndt.score.NDTTarget`.
+
+What it does, and why:
+
+* **coarse to fine** over the local map's NDT at several cell sizes (default 1.0 then
+  0.5 m), each with four grids offset by half a cell, the coarse levels blurred (σ at
+  least a quarter of the cell): a wide basin at the coarse level, precision at the fine
+  one;
+* the **bounded per-point score** (a Gaussian plus a uniform outlier term), so points
+  far from every cell (people, glass, floor hits) cannot drag the match;
+* an optional **prior** (the odometry's prediction with its information): a weak pull
+  that only matters where the scan says little, and a consistency gate (a match that
+  moved further from the prediction than the prior allows is not trusted);
+* the Hessian **regularised** when not positive definite (shifted), **step limits** per
+  iteration, a backtracking **line search**, and convergence when a step is below
+  ``translation_tolerance`` and ``rotation_tolerance`` (both must be positive: PCL's
+  default tolerances of 0 never stop early);
+* **degeneracy**: the information the geometry gives along each cell's surface normal
+  (:attr:`~ndt2d_mapping.ndt.score.Evaluation.normal_information`) is decomposed; a
+  direction with less than ``degeneracy_ratio`` of the strongest one (a corridor's
+  axis) is not updated, so the match keeps the prediction along it instead of sliding,
+  and the reported covariance there is the prior's;
+* the **covariance** of the result from the Hessian (scaled to an information of
+  independent cells) plus a floor for NDT's own bias.
+
+Rotation is scaled by the points' RMS range wherever translation and rotation are
+compared (eigenvalues, step limits), so "degenerate" means the same for a 5 m and a 50 m
+scan.  Everything is vectorised over points.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Optional, Sequence, Tuple
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..ndt.score import Evaluation, NDTTarget
+
+# Chi-square 99.9 % quantile with 3 degrees of freedom: the prior's consistency gate.
+CHI2_3DOF_999 = 16.266
+
+# Why a match was not trusted.
+OK = "ok"
+FEW_POINTS = "few_points"
+LOW_OVERLAP = "low_overlap"
+INCONSISTENT = "inconsistent_with_prior"
+NOT_CONVERGED = "not_converged"
+
+
+@dataclass(frozen=True)
+class MatcherConfig:
+    """Scan matching parameters (units: m, rad)."""
+
+    cell_sizes: Tuple[float, ...] = (1.0, 0.5)   # coarse to fine NDT levels [m]
+    grids: int = 4                               # overlapping grids per level (1, 2 or 4)
+    min_cell_points: int = 3                     # points a local-map cell needs
+    min_stddev: float = 0.02                     # floor on a cell's σ at the finest level [m]
+    coarse_stddev_ratio: float = 0.1            # floor on σ at coarser levels, × their cell size
+    outlier_ratio: float = 0.55                  # share of the uniform term in the point score (PCL)
+    max_iterations: int = 30                     # Newton iterations per level
+    translation_tolerance: float = 5e-4          # stop when a step moves less than this [m] ...
+    rotation_tolerance: float = 5e-4             # ... and turns less than this [rad]
+    max_translation_step: float = 0.3            # per iteration [m]
+    max_rotation_step: float = 0.15              # per iteration [rad]
+    degeneracy_ratio: float = 0.04               # weakest / strongest normal information below this: degenerate
+    min_points: int = 20                         # fewer scan points: no match
+    min_overlap: float = 0.35                    # share of points within 3σ of a cell for success
+    covariance_floor: Tuple[float, float] = (0.01, 0.004)   # σ added for NDT's bias [m, rad]
+    yaw_search_step: float = math.radians(5.0)   # heading steps of a rotation search [rad]
+
+    def validate(self) -> "MatcherConfig":
+        sizes = tuple(self.cell_sizes)
+        if not sizes or any(not (isinstance(s, (int, float)) and s > 0 and math.isfinite(s)) for s in sizes):
+            raise ConfigError("parameter 'match_cell_sizes' must be a list of positive cell sizes [m], got {!r}".format(
+                self.cell_sizes))
+        if self.grids not in (1, 2, 4):
+            raise ConfigError("parameter 'match_grids' must be 1, 2 or 4, got {!r}".format(self.grids))
+        for name in ("translation_tolerance", "rotation_tolerance", "max_translation_step", "max_rotation_step",
+                     "min_stddev"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ConfigError("parameter {!r} must be a positive number (a tolerance of 0 would never stop "
+                                  "early), got {!r}".format(name, value))
+        if not (0.0 < self.outlier_ratio < 1.0):
+            raise ConfigError("parameter 'outlier_ratio' must lie in (0, 1), got {!r}".format(self.outlier_ratio))
+        if not (0.0 <= self.degeneracy_ratio < 1.0):
+            raise ConfigError("parameter 'degeneracy_ratio' must lie in [0, 1), got {!r}".format(self.degeneracy_ratio))
+        if not (0.0 <= self.min_overlap <= 1.0):
+            raise ConfigError("parameter 'min_overlap' must lie in [0, 1], got {!r}".format(self.min_overlap))
+        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
+            raise ConfigError("parameter 'max_iterations' must be an integer >= 1, got {!r}".format(self.max_iterations))
+        return self
+
+
+@dataclass
+class Prior:
+    """A prediction of the pose (3,) with its covariance (3, 3)."""
+
+    pose: np.ndarray
+    covariance: np.ndarray
+
+    @property
+    def information(self) -> np.ndarray:
+        return np.linalg.inv(self.covariance)
+
+    @classmethod
+    def diagonal(cls, pose, stddev_xy: float, stddev_yaw: float) -> "Prior":
+        return cls(np.asarray(pose, dtype=float), np.diag([stddev_xy ** 2, stddev_xy ** 2, stddev_yaw ** 2]))
+
+
+@dataclass
+class MatchResult:
+    """The outcome of one registration.
+
+    ``pose``: the estimate (the prediction/initial guess when ``success`` is False);
+    ``covariance`` (3, 3); ``reason``: :data:`OK` or why it failed; ``iterations`` over
+    all levels; ``score``: mean bounded score per point at the end, in [0, 1];
+    ``overlap``: share of points within 3σ of a cell; ``degenerate``: some direction
+    was not constrained (``degenerate_directions`` (k, 3), unit vectors in (x, y, θ·L)
+    coordinates with L = ``scale``)."""
+
+    pose: np.ndarray
+    covariance: np.ndarray
+    success: bool
+    reason: str = OK
+    iterations: int = 0
+    score: float = 0.0
+    overlap: float = 0.0
+    degenerate: bool = False
+    degenerate_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    scale: float = 1.0
+    correction: float = 0.0       # Mahalanobis² of the move from the prior (0 without one)
+
+
+def rms_range(points: np.ndarray) -> float:
+    """RMS distance of points from their frame's origin (≥ 1 m): the length that makes
+    a rotation comparable with a translation."""
+    if not len(points):
+        return 1.0
+    return max(1.0, float(np.sqrt(np.mean(np.einsum("ij,ij->i", points, points)))))
+
+
+class LocalMap:
+    """The NDT of a point set at every level of a :class:`MatcherConfig` (the registration
+    target).  ``points``: (N, 2) in the map frame."""
+
+    def __init__(self, points: np.ndarray, config: MatcherConfig):
+        self.config = config
+        self.points = np.asarray(points, dtype=float).reshape(-1, 2)
+        sizes = list(config.cell_sizes)
+        # Coarse levels are blurred (σ ≥ coarse_stddev_ratio · cell size): a wall's cell is as
+        # thin at 1 m as at 0.5 m, so without it a coarse level would not widen the basin
+        # across walls, only along them.
+        floors = [max(config.min_stddev, config.coarse_stddev_ratio * size) for size in sizes[:-1]] + [config.min_stddev]
+        self.levels = [NDTTarget(self.points, size, grids=config.grids, min_points=config.min_cell_points,
+                                 min_stddev=floor, outlier_ratio=config.outlier_ratio)
+                       for size, floor in zip(sizes, floors)]
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    @property
+    def fine(self) -> NDTTarget:
+        return self.levels[-1]
+
+
+class _Objective:
+    """The NDT score of one level plus the prior's quadratic term, in scaled coordinates
+    (x, y, L·θ)."""
+
+    def __init__(self, target: NDTTarget, points: np.ndarray, prior: Optional[Prior], scale: float,
+                 prior_weight: float):
+        self.target, self.points, self.prior, self.scale = target, points, prior, scale
+        self.prior_information = prior.information * prior_weight if prior is not None else None
+
+    def value(self, pose, derivatives: int) -> Tuple[Evaluation, float, Optional[np.ndarray], Optional[np.ndarray]]:
+        ev = self.target.evaluate(self.points, pose, derivatives, statistics=derivatives > 1)
+        value, gradient, hessian = ev.score, ev.gradient, ev.hessian
+        if self.prior_information is not None:
+            d = np.asarray(pose, dtype=float) - self.prior.pose
+            d[2] = math.remainder(d[2], 2 * math.pi)
+            pd = self.prior_information @ d
+            value = value + 0.5 * float(d @ pd)
+            if derivatives:
+                gradient = gradient + pd
+            if derivatives > 1:
+                hessian = hessian + self.prior_information
+        return ev, value, gradient, hessian
+
+
+def _regularised_step(hessian: np.ndarray, gradient: np.ndarray, scale: float,
+                      frozen: np.ndarray) -> np.ndarray:
+    """Newton step −H⁻¹g in scaled coordinates, with H shifted to be positive definite and
+    the ``frozen`` directions (k, 3; scaled coordinates) removed."""
+    d = np.array([1.0, 1.0, 1.0 / scale])
+    h = hessian * d[:, None] * d[None, :]
+    g = gradient * d
+    values, vectors = np.linalg.eigh(h)
+    largest = max(abs(values[-1]), 1e-12)
+    floor = 1e-6 * largest
+    values = np.where(values < floor, np.maximum(np.abs(values), floor), values)
+    step = -(vectors / values) @ (vectors.T @ g)
+    if len(frozen):
+        step -= frozen.T @ (frozen @ step)
+    return step * d
+
+
+def _descent_step(gradient: np.ndarray, scale: float, frozen: np.ndarray, config: MatcherConfig) -> np.ndarray:
+    """−g in scaled coordinates, as long as the translation step limit."""
+    d = np.array([1.0, 1.0, 1.0 / scale])
+    g = gradient * d
+    if len(frozen):
+        g = g - frozen.T @ (frozen @ g)
+    norm = float(np.linalg.norm(g))
+    if norm == 0.0:
+        return np.zeros(3)
+    return -g / norm * config.max_translation_step * d
+
+
+def _limit(step: np.ndarray, config: MatcherConfig) -> np.ndarray:
+    """``step`` shortened to the translation and rotation step limits."""
+    length = math.hypot(step[0], step[1])
+    if length > config.max_translation_step:
+        step = step * (config.max_translation_step / length)
+    if abs(step[2]) > config.max_rotation_step:
+        step = step * (config.max_rotation_step / abs(step[2]))
+    return step
+
+
+def _line_search(objective, pose: np.ndarray, value: float, gradient: np.ndarray, step: np.ndarray):
+    """(α·``step``, the objective's value and derivatives there) for the first α = 1, ½, …
+    ≥ 1/32 that decreases the objective enough (Armijo), or None.  The full step, usually
+    taken, is evaluated with its derivatives at once."""
+    slope = float(gradient @ step)
+    if not slope < 0:
+        return None
+    alpha = 1.0
+    while alpha >= 1.0 / 32:
+        evaluated = objective.value(pose + alpha * step, 2 if alpha == 1.0 else 0)
+        if evaluated[1] <= value + 1e-4 * alpha * slope:
+            if alpha != 1.0:
+                evaluated = objective.value(pose + alpha * step, 2)
+            return alpha * step, evaluated
+        alpha *= 0.5
+    return None
+
+
+def _degenerate_directions(information: np.ndarray, lever: float, ratio: float, scale: float) -> np.ndarray:
+    """Unit vectors (k, 3), in the step's coordinates (x, y, ``scale``·θ), along which
+    ``information`` is weaker than ``ratio`` times its strongest direction, judged with
+    rotation measured at the matched points' ``lever`` arm."""
+    if ratio <= 0:
+        return np.zeros((0, 3))
+    d = np.array([1.0, 1.0, 1.0 / lever])
+    values, vectors = np.linalg.eigh(information * d[:, None] * d[None, :])
+    weak = values < ratio * max(values[-1], 1e-12)
+    if not weak.any():
+        return np.zeros((0, 3))
+    # From (x, y, lever·θ) to (x, y, scale·θ) coordinates, renormalised.
+    directions = vectors[:, weak].T * np.array([1.0, 1.0, scale / lever])
+    return directions / np.linalg.norm(directions, axis=1, keepdims=True)
+
+
+def _rotation_search(target: NDTTarget, points: np.ndarray, pose: np.ndarray, span: float, step: float) -> np.ndarray:
+    """The best of the poses turned by 0, ±step, ±2·step, … up to ±span about the scan's
+    origin, by score alone: widens the basin in rotation, where Newton's is narrowest."""
+    count = int(math.floor(span / step))
+    best, best_score = pose, target.evaluate(points, pose, 0).score
+    for k in range(1, count + 1):
+        for sign in (1.0, -1.0):
+            candidate = pose + np.array([0.0, 0.0, sign * k * step])
+            score = target.evaluate(points, candidate, 0).score
+            if score < best_score:
+                best, best_score = candidate, score
+    return best.copy()
+
+
+def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prior] = None,
+          config: Optional[MatcherConfig] = None, levels: Optional[Sequence[int]] = None,
+          search_yaw: float = 0.0) -> MatchResult:
+    """Register ``points`` (N, 2, in the scan's frame) to ``local_map``, starting at
+    ``initial`` (x, y, θ), the scan frame's pose in the map frame.
+
+    ``prior``: the prediction and its covariance (a weak quadratic pull, the consistency
+    gate, and the covariance along degenerate directions); ``levels``: which of the
+    local map's levels to use (default: all, coarse to fine); ``search_yaw`` (rad): first
+    try headings within ±search_yaw of the initial one (steps of ``yaw_search_step``) at
+    the coarsest level, for starts further off in rotation than Newton's basin."""
+    config = config or local_map.config
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    start = np.asarray(initial, dtype=float).copy()
+    fallback_covariance = prior.covariance.copy() if prior is not None else np.diag([1.0, 1.0, 0.25])
+    if len(points) < config.min_points or not len(local_map.fine):
+        return MatchResult(start, fallback_covariance, False, FEW_POINTS)
+    scale = rms_range(points)
+    pose = start.copy()
+    iterations = 0
+    frozen = np.zeros((0, 3))
+    chosen = list(range(len(local_map.levels))) if levels is None else list(levels)
+    if search_yaw > config.yaw_search_step / 2:
+        pose = _rotation_search(local_map.levels[chosen[0]], points, pose, search_yaw, config.yaw_search_step)
+    for level in chosen:
+        target = local_map.levels[level]
+        # E ≈ w·d2·(grids)·NLL of the points taken as independent: the prior's information is
+        # weighted by that factor, so it stays weak against any real constraint of the scan
+        # (the covariance, below, counts cells rather than points).
+        objective = _Objective(target, points, prior, scale, target.weight * target.d2 * target.grid_count)
+        ev, value, gradient, hessian = objective.value(pose, 2)
+        for _ in range(config.max_iterations):
+            iterations += 1
+            frozen = _degenerate_directions(ev.normal_information, ev.lever, config.degeneracy_ratio, scale) \
+                if ev.matched >= config.min_points else np.zeros((0, 3))
+            found = None
+            # Newton's step; if the line search finds no decrease along it (an indefinite
+            # Hessian far from the minimum), the steepest descent direction.
+            for step in (_regularised_step(hessian, gradient, scale, frozen),
+                         _descent_step(gradient, scale, frozen, config)):
+                found = _line_search(objective, pose, value, gradient, _limit(step, config))
+                if found is not None:
+                    break
+            if found is None:
+                break
+            moved, (ev, value, gradient, hessian) = found
+            pose = pose + moved
+            if math.hypot(moved[0], moved[1]) < config.translation_tolerance and \
+                    abs(moved[2]) < config.rotation_tolerance:
+                break
+    pose[2] = math.remainder(pose[2], 2 * math.pi)
+    # The result at the finest level used.
+    target = local_map.levels[chosen[-1]]
+    ev = target.evaluate(points, pose, 2)
+    n = len(points)
+    overlap = ev.inliers / n
+    score = -ev.score / (target.weight * n * target.grid_count)
+    covariance = _covariance(ev, target, prior, scale, frozen, config)
+    degenerate = len(frozen) > 0
+    result = MatchResult(pose, covariance, True, OK, iterations, score, overlap, degenerate, frozen, scale)
+    if prior is not None:
+        d = pose - prior.pose
+        d[2] = math.remainder(d[2], 2 * math.pi)
+        result.correction = float(d @ np.linalg.solve(prior.covariance, d))
+    if overlap < config.min_overlap:
+        result.success, result.reason = False, LOW_OVERLAP
+    elif prior is not None and result.correction > CHI2_3DOF_999:
+        result.success, result.reason = False, INCONSISTENT
+    if not result.success:
+        result.pose = (prior.pose if prior is not None else start).copy()
+        result.covariance = fallback_covariance
+    return result
+
+
+def _points_per_cell(ev: Evaluation, target: NDTTarget) -> float:
+    """Matched points per distinct cell of one grid (≥ 1): how many points share one
+    cell's error, so are not independent measurements."""
+    return max(1.0, ev.matched / max(1.0, ev.cells / target.grid_count))
+
+
+def _covariance(ev: Evaluation, target: NDTTarget, prior: Optional[Prior], scale: float, frozen: np.ndarray,
+                config: MatcherConfig) -> np.ndarray:
+    """The match's covariance: the NDT Hessian as the information of independent cells
+    (a point counts once, not once per grid; points of one cell are not independent),
+    without the degenerate directions, plus the prior's information, plus a floor."""
+    hessian = ev.hessian
+    values = np.linalg.eigvalsh(hessian)
+    if values[0] <= 0:   # away from a clean minimum: use the normal information's shape
+        hessian = ev.normal_information * (target.weight * target.d2) * (1.0 / config.min_stddev ** 2)
+    information = hessian / (target.weight * target.d2 * target.grid_count * _points_per_cell(ev, target))
+    if len(frozen):
+        d = np.array([1.0, 1.0, 1.0 / scale])
+        dinv = 1.0 / d
+        # Remove the degenerate directions (given in scaled coordinates).
+        scaled = information * dinv[:, None] * dinv[None, :]
+        keep = np.eye(3) - frozen.T @ frozen
+        scaled = keep @ scaled @ keep
+        information = scaled * d[:, None] * d[None, :]
+    if prior is not None:
+        information = information + prior.information
+    else:
+        information = information + np.diag([1e-4, 1e-4, 1e-4])   # an uninformative 100 m / 100 rad prior
+    covariance = np.linalg.inv(information)
+    covariance = 0.5 * (covariance + covariance.T)
+    sx, sy = config.covariance_floor
+    covariance += np.diag([sx * sx, sx * sx, sy * sy])
+    return covariance
+
+
+def voxel_filter(points: np.ndarray, size: float, max_points: Optional[int] = None) -> np.ndarray:
+    """One point per ``size`` × ``size`` square (the first of each, in order), then at most
+    ``max_points`` of them evenly spaced: (M, 2)."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    if len(points) and size > 0:
+        keys = np.floor(points / size).astype(np.int64)
+        _, first = np.unique(keys[:, 0] * 4_000_003 + keys[:, 1], return_index=True)
+        points = points[np.sort(first)]
+    if max_points is not None and len(points) > max_points:
+        points = points[np.linspace(0, len(points) - 1, max_points).astype(np.int64)]
+    return points
+
