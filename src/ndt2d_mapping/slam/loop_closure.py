@@ -1,0 +1,218 @@
+"""Loop closure: find old keyframes the robot is back at, verify the match, and hand the
+pose graph a robust edge.
+
+1. **Candidates**: keyframes outside the local map (at least ``min_travel`` m of path
+   back) whose estimated position lies within the current pose uncertainty: a radius of
+   ``search_radius`` + ``drift_rate`` × the path travelled since the robot was last
+   known to be consistent with the old map (the last accepted closure, or the
+   candidate itself), at most ``max_search_radius``.
+2. **Correlative search** (Olson 2009; slam_toolbox, Cartographer): the query (the
+   current keyframe and the few before it, in its frame) is scored exhaustively over a
+   window of translations (the radius) and headings (± ``search_yaw``) against a
+   likelihood raster of the candidate's submap (its neighbouring keyframes), max-pooled
+   to ``raster_resolution``: drift of metres and tens of degrees is found without a
+   starting guess inside any basin.
+3. **Verification**: NDT registration from the best correlative pose; accepted only if
+   it converges with ``min_overlap`` of the query within 3σ of the submap's cells, is not
+   degenerate, and the best correlative peak is unambiguous (the best peak more than
+   ``ambiguity_distance`` away scores below ``max_ambiguity`` times it: a corridor or a
+   row of identical rooms is not a place).
+4. The edge gets a **robust kernel** (pose_graph.py); after optimising, a closure whose
+   residual stays above the chi-square gate is taken out again.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import List, Optional, Tuple
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from .. import se2
+from .matcher import LocalMap, MatcherConfig, MatchResult, match, voxel_filter
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    enabled: bool = True
+    min_travel: float = 10.0             # m of path between a candidate and now
+    search_radius: float = 1.5           # m, the radius with no drift
+    drift_rate: float = 0.05             # m of radius per m travelled since last consistent
+    max_search_radius: float = 8.0       # m
+    search_yaw: float = math.radians(25.0)
+    yaw_step: float = math.radians(2.0)
+    raster_resolution: float = 0.3       # m, correlative search step
+    submap_keyframes: int = 10           # keyframes around the candidate (its submap)
+    query_keyframes: int = 5             # the current keyframe and those before it
+    search_interval: int = 3             # keyframes between searches
+    max_candidates: int = 2              # candidates verified per search
+    min_overlap: float = 0.55            # share of query points within 3σ of the submap
+    min_correlative_score: float = 0.35  # mean raster likelihood per point of the best peak
+    max_ambiguity: float = 0.9           # second peak / best peak above this: ambiguous
+    ambiguity_distance: float = 1.0      # m; (or 10°) peaks closer than that are the same
+    max_residual: float = 16.27          # chi² (3 dof, 99.9 %) of a closure after optimising
+
+
+@dataclass
+class LoopCandidate:
+    """A verified closure: keyframe ``j`` (now) seen from old keyframe ``i``."""
+
+    i: int
+    j: int
+    pose: np.ndarray            # (3,) j's pose in the map consistent with i's submap
+    covariance: np.ndarray      # (3, 3) in the map frame
+    match: MatchResult
+    correlative_score: float
+    ambiguity: float
+
+
+class LikelihoodRaster:
+    """The best bounded NDT score exp(−d2/2·m) over cells at every pixel of a grid covering
+    a local map, then max-pooled to ``resolution``: a point within a pixel of a
+    surface scores as if on it (the NDT refinement takes it from there)."""
+
+    def __init__(self, local_map: LocalMap, resolution: float, fine_resolution: float = 0.1):
+        target = local_map.fine
+        pool = max(1, int(round(resolution / fine_resolution)))
+        fine = resolution / pool
+        points = local_map.points
+        if not len(points):
+            self.origin, self.resolution, self.image = np.zeros(2), resolution, np.zeros((1, 1))
+            return
+        low = points.min(axis=0) - 1.0
+        high = points.max(axis=0) + 1.0
+        shape = np.ceil((high - low) / resolution).astype(int) + 1
+        width, height = shape * pool
+        ix, iy = np.meshgrid(np.arange(width), np.arange(height), indexing="ij")
+        centres = low + (np.column_stack([ix.ravel(), iy.ravel()]) + 0.5) * fine
+        which, flat = target.lookup(centres)
+        d = centres[which] - target.mean[flat]
+        inv = target.inverse[flat]
+        m = inv[:, 0] * d[:, 0] ** 2 + 2 * inv[:, 1] * d[:, 0] * d[:, 1] + inv[:, 2] * d[:, 1] ** 2
+        best = np.zeros(len(centres))
+        np.maximum.at(best, which, np.exp(-0.5 * target.d2 * m))
+        image = best.reshape(width, height)
+        self.image = image.reshape(shape[0], pool, shape[1], pool).max(axis=(1, 3))
+        self.origin, self.resolution = low, resolution
+
+
+def correlative_search(raster: LikelihoodRaster, points: np.ndarray, centre, window: float, yaw_window: float,
+                       yaw_step: float) -> List[Tuple[float, np.ndarray]]:
+    """Score ``points`` (N, 2, own frame) at every pose within ±``window`` m and
+    ±``yaw_window`` of ``centre`` (steps: the raster's resolution, ``yaw_step``).
+    Returns [(mean likelihood per point, pose (3,))] of the best pose at each heading."""
+    r = raster.resolution
+    half = int(math.ceil(window / r))
+    size = 2 * half + 1
+    padded = np.pad(raster.image, half + 1)
+    windows = sliding_window_view(padded, (size, size))
+    limit = np.array(windows.shape[:2]) - 1
+    steps = int(math.floor(yaw_window / yaw_step)) if yaw_step > 0 else 0
+    results = []
+    count = max(1, len(points))
+    for k in range(-steps, steps + 1):
+        yaw = centre[2] + k * yaw_step
+        moved = se2.transform_points((centre[0], centre[1], yaw), points)
+        base = np.floor((moved - raster.origin) / r).astype(np.int64) + 1     # +1: the pad
+        # Shift (a, b) ∈ [−half, half]² puts the point in pixel base + (a, b); in the
+        # padded image that is window (base) at offset (a + half, b + half).
+        ok = (base >= 0).all(axis=1) & (base <= limit).all(axis=1)
+        if not ok.any():
+            continue
+        cells, counts = np.unique(base[ok], axis=0, return_counts=True)
+        scores = np.tensordot(counts.astype(float), windows[cells[:, 0], cells[:, 1]], axes=(0, 0))
+        a, b = np.unravel_index(int(np.argmax(scores)), scores.shape)
+        pose = np.array([centre[0] + (a - half) * r, centre[1] + (b - half) * r, yaw])
+        results.append((float(scores[a, b]) / count, pose, scores))
+    return results
+
+
+class LoopCloser:
+    """Searches for and verifies loop closures for a keyframe (see the module docstring)."""
+
+    def __init__(self, config: LoopConfig, matcher: MatcherConfig):
+        self.config = config
+        self.matcher = matcher
+        self.last_search = -10 ** 9
+        self.last_closure_travel: Optional[float] = None   # travel at the last accepted closure
+        self.searches = 0
+        self.verified = 0
+        self.rejected = 0
+
+    def candidates(self, poses: np.ndarray, travel: np.ndarray, j: int, local_window: int) -> List[Tuple[int, float]]:
+        """[(keyframe i, search radius)] for keyframe ``j``, nearest first."""
+        cfg = self.config
+        old = np.arange(max(0, j - local_window))
+        old = old[travel[j] - travel[old] >= cfg.min_travel]
+        if not len(old):
+            return []
+        since = travel[j] - travel[old]
+        if self.last_closure_travel is not None:
+            since = np.minimum(since, travel[j] - self.last_closure_travel)
+        radius = np.minimum(cfg.max_search_radius, cfg.search_radius + cfg.drift_rate * since)
+        distance = se2.distance(poses[old], poses[j])
+        near = distance <= radius
+        chosen: List[Tuple[int, float]] = []
+        for k in np.argsort(distance):
+            if not near[k]:
+                continue
+            i = int(old[k])
+            # One candidate per stretch of path (candidates a submap apart).
+            if all(abs(i - c) >= cfg.submap_keyframes for c, _ in chosen):
+                chosen.append((i, float(radius[k])))
+            if len(chosen) >= cfg.max_candidates:
+                break
+        return chosen
+
+    def due(self, j: int) -> bool:
+        return self.config.enabled and j - self.last_search >= self.config.search_interval
+
+    def verify(self, keyframes, poses: np.ndarray, i: int, j: int, radius: float) -> Optional[LoopCandidate]:
+        """Match keyframe ``j`` (with the ``query_keyframes`` before it) against the submap
+        around old keyframe ``i``; a :class:`LoopCandidate` if accepted, else None."""
+        cfg = self.config
+        half = cfg.submap_keyframes // 2
+        submap_indices = range(max(0, i - half), min(len(keyframes), i + half + 1))
+        submap_indices = [k for k in submap_indices if k < j - cfg.query_keyframes]
+        query_indices = range(max(0, j - cfg.query_keyframes + 1), j + 1)
+        submap = LocalMap(voxel_filter(keyframes.points_in_map(poses, submap_indices), 0.05), self.matcher)
+        query = voxel_filter(keyframes.points_in_frame(poses, query_indices, j), self.matcher_resolution)
+        if len(submap) < 50 or len(query) < self.matcher.min_points:
+            return None
+        raster = LikelihoodRaster(submap, cfg.raster_resolution)
+        peaks = correlative_search(raster, query, poses[j], radius, cfg.search_yaw, cfg.yaw_step)
+        if not peaks:
+            return None
+        best_score, best_pose, _ = max(peaks, key=lambda p: p[0])
+        # The best peak that is a different place (far in translation or heading).
+        others = [s for s, p, _ in peaks if abs(math.remainder(p[2] - best_pose[2], 2 * math.pi)) > math.radians(10)]
+        second = max(others, default=0.0)
+        for s, p, scores in peaks:
+            if abs(p[2] - best_pose[2]) < 1e-9:
+                second = max(second, _second_peak(scores, p, best_pose, raster.resolution, cfg.ambiguity_distance,
+                                                  len(query)))
+        ambiguity = second / best_score if best_score > 0 else 1.0
+        if best_score < cfg.min_correlative_score or ambiguity > cfg.max_ambiguity:
+            self.rejected += 1
+            return None
+        result = match(submap, query, best_pose, config=self.matcher)
+        if not result.success or result.overlap < cfg.min_overlap or result.degenerate:
+            self.rejected += 1
+            return None
+        self.verified += 1
+        return LoopCandidate(i, j, result.pose, result.covariance, result, best_score, ambiguity)
+
+    matcher_resolution = 0.1
+
+
+def _second_peak(scores: np.ndarray, pose: np.ndarray, best: np.ndarray, resolution: float, distance: float,
+                 count: int) -> float:
+    """The best score (per point) of ``scores`` (the translation grid around ``pose``)
+    farther than ``distance`` from ``best``."""
+    half = scores.shape[0] // 2
+    a = np.arange(scores.shape[0]) - half
+    x = pose[0] + a * resolution - best[0]
+    y = pose[1] + a * resolution - best[1]
+    far = np.hypot(x[:, None], y[None, :]) > distance
+    return float(scores[far].max()) / count if far.any() else 0.0
