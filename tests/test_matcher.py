@@ -95,14 +95,25 @@ def test_fails_honestly_beyond_the_basin(room_map):
         np.testing.assert_allclose(result.covariance, prior.covariance)
 
 
-def test_a_large_correction_against_a_tight_prior_is_not_trusted(room_map):
+def test_a_tight_prior_is_not_silently_overruled(room_map):
+    """The scan says 0.4 m off, the prior (σ 5 cm) says no: the result is the MAP estimate
+    near the prior, or the match is reported inconsistent with the prediction kept; never
+    a silent jump to the scan's answer."""
     segments, local = room_map
     truth = np.array([0.4, -0.3, 0.2])
     points = voxel_filter(scan_points_at(segments, truth, noise=0.01), 0.1)
     start = se2.compose(truth, (0.4, 0.0, 0.0))
-    result = match(local, points, start, Prior.diagonal(start, 0.05, math.radians(2)))
-    assert not result.success and result.reason == INCONSISTENT
-    np.testing.assert_allclose(result.pose, start)
+    prior = Prior.diagonal(start, 0.05, math.radians(2))
+    result = match(local, points, start, prior)
+    if result.success:
+        assert se2.distance(result.pose, start) < 3 * 0.05
+        assert result.correction < 9.0
+    else:
+        assert result.reason == INCONSISTENT
+        np.testing.assert_allclose(result.pose, start)
+    # Without the prior the same scan is matched to the truth: the prior made the difference.
+    free = match(local, points, start)
+    assert free.success and se2.distance(free.pose, truth) < 0.03
 
 
 def test_corridor_is_degenerate_and_does_not_slide():

@@ -132,8 +132,9 @@ class NDTTarget:
         size = grids * per_grid
         # Per cell: valid, mean (2), inverse covariance (a, b, c) = [[a, b], [b, c]], minor axis (2).
         self.valid = np.zeros(size, dtype=bool)
-        self.mean = np.zeros((size, 2))
-        self.inverse = np.zeros((size, 3))
+        self._params = np.zeros((size, 5))                 # mean x, y; inverse a, b, c (one gather)
+        self.mean = self._params[:, 0:2]
+        self.inverse = self._params[:, 2:5]
         self.normal = np.zeros((size, 2))
         self.count = np.zeros(size, dtype=np.int64)
         for g, offset in enumerate(self.offsets):
@@ -218,10 +219,10 @@ class NDTTarget:
             zero = np.zeros(3)
             return Evaluation(0.0, zero if derivatives else None, np.zeros((3, 3)) if derivatives > 1 else None,
                               0, 0, 0, np.zeros((3, 3)) if derivatives > 1 else None)
-        dx = qx[which] - self.mean[flat, 0]
-        dy = qy[which] - self.mean[flat, 1]
-        inv = self.inverse[flat]
-        a, b, cc = inv[:, 0], inv[:, 1], inv[:, 2]
+        cell = self._params[flat]
+        dx = qx[which] - cell[:, 0]
+        dy = qy[which] - cell[:, 1]
+        a, b, cc = cell[:, 2], cell[:, 3], cell[:, 4]
         cx = a * dx + b * dy                      # C·x
         cy = b * dx + cc * dy
         m = dx * cx + dy * cy

@@ -28,7 +28,8 @@ from .pose_graph import LOOP, ODOMETRY, PoseGraph, covariance_to_local
 
 # How a scan's pose was found.
 MATCHED = "matched"
-STATIONARY = "stationary"           # odometry did not move: the last correction holds
+PREDICTED = "predicted"             # moved too little since the last match: odometry carries it
+UNMATCHED = "unmatched"             # scan matching is off (odometry only)
 FIRST = "first"
 FAILED = "match_failed"             # the prediction is kept
 
@@ -44,6 +45,8 @@ class SlamConfig:
     keyframe_resolution: float = 0.05
     keyframe_max_points: int = 1000
     local_map_keyframes: int = 15
+    match_min_distance: float = 0.1               # scans after less motion than this (by odometry) ...
+    match_min_angle: float = math.radians(2.0)    # ... and less turn than this are not matched
     match_resolution: float = 0.1
     match_max_points: int = 400
     match_cell_sizes: Tuple[float, ...] = (1.0, 0.5)
@@ -82,6 +85,7 @@ class SlamConfig:
 
     def validate(self) -> "SlamConfig":
         positive = ("keyframe_distance", "keyframe_angle", "keyframe_resolution", "match_resolution",
+                    "match_min_distance", "match_min_angle",
                     "prediction_stddev_xy", "prediction_stddev_yaw", "no_odometry_stddev_xy", "no_odometry_stddev_yaw",
                     "loop_search_radius", "loop_max_search_radius", "loop_search_yaw")
         for name in positive:
@@ -116,7 +120,7 @@ class ScanEstimate:
     """What the estimator made of one scan."""
 
     pose: np.ndarray                 # (3,) laser pose in the map frame at the scan's stamp
-    status: str                      # MATCHED, STATIONARY, FIRST or FAILED
+    status: str                      # MATCHED, PREDICTED, UNMATCHED, FIRST or FAILED
     match: Optional[MatchResult] = None
     keyframe: bool = False
     loops_closed: int = 0
@@ -127,7 +131,7 @@ class ScanEstimate:
 class SlamStatistics:
     scans: int = 0
     matched: int = 0
-    stationary: int = 0
+    predicted: int = 0
     failed: Dict[str, int] = field(default_factory=dict)
     degenerate: int = 0
     iterations: int = 0
@@ -167,6 +171,7 @@ class SlamEstimator:
         self._last_stamp: Optional[float] = None
         self._velocity: Optional[Tuple[np.ndarray, float]] = None   # (relative motion, dt) of the last step
         self._last_status = FIRST
+        self._matched_odom: Optional[np.ndarray] = None   # odometry at the last matched scan
         self._stamps: List[float] = []
         self._anchor: List[int] = []              # per scan: its keyframe
         self._relative: List[np.ndarray] = []     # per scan: its pose in that keyframe's frame
@@ -209,6 +214,7 @@ class SlamEstimator:
             pose = odom.copy() if odom is not None else np.zeros(3)
             estimate = ScanEstimate(pose, FIRST)
             self._add_keyframe(stamp, points, odom, pose, None, estimate)
+            self._matched_odom = odom
         else:
             prediction, prior = self._predict(stamp, odom)
             estimate = self._estimate(points, odom, prediction, prior)
@@ -247,30 +253,36 @@ class SlamEstimator:
     def _estimate(self, points: np.ndarray, odom, prediction: np.ndarray, prior: Prior) -> ScanEstimate:
         cfg = self.config
         if not cfg.scan_matching:
-            return ScanEstimate(prediction, STATIONARY)
-        if odom is not None and self._last_odom is not None and self._last_status != FAILED:
-            delta = se2.between(self._last_odom, odom)
-            if math.hypot(delta[0], delta[1]) < 1e-4 and abs(delta[2]) < 1e-4:
-                self.stats.stationary += 1
-                self._last_status = STATIONARY
-                return ScanEstimate(prediction, STATIONARY)
+            return ScanEstimate(prediction, UNMATCHED)
+        if odom is not None and self._matched_odom is not None and self._last_status != FAILED:
+            # Moved less than match_min_distance / match_min_angle since the last matched
+            # scan (by odometry): the odometry carries the pose from there (as
+            # slam_toolbox and gmapping process only scans after some travel).
+            delta = se2.between(self._matched_odom, odom)
+            if math.hypot(delta[0], delta[1]) < cfg.match_min_distance and abs(delta[2]) < cfg.match_min_angle:
+                self.stats.predicted += 1
+                return ScanEstimate(prediction, PREDICTED)
         started = time.perf_counter()
         query = voxel_filter(points, cfg.match_resolution, cfg.match_max_points)
         sxy = math.sqrt(prior.covariance[0, 0])
         syaw = math.sqrt(prior.covariance[2, 2])
         confident = sxy <= 0.1 and syaw <= math.radians(3.0)
-        search = 3 * syaw if 3 * syaw > math.radians(5.0) else 0.0
         fine = [len(self.local_map.levels) - 1]
-        result = match(self.local_map, query, prediction, prior, self.matcher, levels=fine if confident else None,
-                       search_yaw=search)
-        if not result.success and confident:
-            # Retry with the whole basin: every level, and headings around the prediction.
-            result = match(self.local_map, query, prediction, prior, self.matcher,
-                           search_yaw=max(3 * syaw, math.radians(10.0)))
+        # Odometry first: from the prediction (the fine level alone when it is close).
+        result = match(self.local_map, query, prediction, prior, self.matcher, levels=fine if confident else None)
+        if not result.success:
+            # Then the whole basin: every level and headings around the prediction; the
+            # better of the two by the final score (a heading search alone can prefer a
+            # wrong heading, so it never replaces a good match from the prediction).
+            searched = match(self.local_map, query, prediction, prior, self.matcher,
+                             search_yaw=max(3 * syaw, math.radians(10.0)))
+            if searched.success and (not result.success or searched.score > result.score):
+                result = searched
         self.stats.matching_time += time.perf_counter() - started
         self.stats.iterations += result.iterations
         if result.degenerate:
             self.stats.degenerate += 1
+        self._matched_odom = odom
         if result.success:
             self.stats.matched += 1
             self.stats.score_sum += result.score

@@ -102,9 +102,10 @@ class Prior:
     pose: np.ndarray
     covariance: np.ndarray
 
-    @property
-    def information(self) -> np.ndarray:
-        return np.linalg.inv(self.covariance)
+    def __post_init__(self):
+        self.pose = np.asarray(self.pose, dtype=float)
+        self.covariance = np.asarray(self.covariance, dtype=float)
+        self.information = np.linalg.inv(self.covariance)
 
     @classmethod
     def diagonal(cls, pose, stddev_xy: float, stddev_yaw: float) -> "Prior":
@@ -133,6 +134,7 @@ class MatchResult:
     degenerate_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     scale: float = 1.0
     correction: float = 0.0       # Mahalanobis² of the move from the prior (0 without one)
+    converged_pose: Optional[np.ndarray] = None   # where it converged, when not trusted
 
 
 def rms_range(points: np.ndarray) -> float:
@@ -304,10 +306,12 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
         pose = _rotation_search(local_map.levels[chosen[0]], points, pose, search_yaw, config.yaw_search_step)
     for level in chosen:
         target = local_map.levels[level]
-        # E ≈ w·d2·(grids)·NLL of the points taken as independent: the prior's information is
-        # weighted by that factor, so it stays weak against any real constraint of the scan
-        # (the covariance, below, counts cells rather than points).
-        objective = _Objective(target, points, prior, scale, target.weight * target.d2 * target.grid_count)
+        # E ≈ w·d2·(grids)·(points per cell)·NLL of independent cells (see _covariance): the
+        # prior's information is weighted by the same factor, so the result is the MAP
+        # estimate under the same model that gives the covariance.
+        ev = target.evaluate(points, pose, 0)
+        objective = _Objective(target, points, prior, scale,
+                               target.weight * target.d2 * target.grid_count * _points_per_cell(ev, target))
         ev, value, gradient, hessian = objective.value(pose, 2)
         for _ in range(config.max_iterations):
             iterations += 1
@@ -341,12 +345,13 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
     if prior is not None:
         d = pose - prior.pose
         d[2] = math.remainder(d[2], 2 * math.pi)
-        result.correction = float(d @ np.linalg.solve(prior.covariance, d))
+        result.correction = float(d @ prior.information @ d)
     if overlap < config.min_overlap:
         result.success, result.reason = False, LOW_OVERLAP
     elif prior is not None and result.correction > CHI2_3DOF_999:
         result.success, result.reason = False, INCONSISTENT
     if not result.success:
+        result.converged_pose = result.pose
         result.pose = (prior.pose if prior is not None else start).copy()
         result.covariance = fallback_covariance
     return result
