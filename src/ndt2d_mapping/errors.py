@@ -14,5 +14,10 @@ class MapFileError(ValueError):
     """A saved NDT map is malformed or incompatible; the message names the file."""
 
 
+class TrajectoryError(ValueError):
+    """A trajectory file (TUM) is malformed, or two trajectories cannot be compared; the
+    message names the file and line."""
+
+
 class LogFormatError(ValueError):
     """A recorded log or bag is truncated or corrupt; the message names the line or message."""

@@ -180,6 +180,50 @@ def save_map_png(path: str, cells: CellArrays, k: float = 3.0, pose=None, path_x
         figure.close()
 
 
+def save_trajectory_png(path: str, reference_xy, estimate_xy, errors, title: str = "",
+                        labels: Tuple[str, str] = ("truth", "estimate (aligned)")) -> None:
+    """Two trajectories and the error between them: on the left the reference (grey)
+    and the estimate (``estimate_xy`` (M, 2) m, matched pose by pose with
+    ``reference_xy`` (M, 2), already aligned) coloured by ``errors`` (M,) [m]; on the
+    right the error along the trajectory.  Written atomically."""
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from .mapfile import atomic_write
+
+    reference_xy = np.asarray(reference_xy, dtype=float).reshape(-1, 2)
+    estimate_xy = np.asarray(estimate_xy, dtype=float).reshape(-1, 2)
+    errors = np.asarray(errors, dtype=float).reshape(-1)
+    figure, (ax, ax_error) = plt.subplots(1, 2, figsize=(13, 6), dpi=100, gridspec_kw={"width_ratios": [3, 2]})
+    ax.plot(reference_xy[:, 0], reference_xy[:, 1], "-", color="0.55", linewidth=1.2, label=labels[0], zorder=1)
+    top = max(float(errors.max()) if len(errors) else 0.0, 1e-6)
+    if len(estimate_xy) >= 2:
+        segments = np.stack([estimate_xy[:-1], estimate_xy[1:]], axis=1)
+        lines = LineCollection(segments, cmap="viridis", linewidths=1.6, zorder=2, label=labels[1])
+        lines.set_array(0.5 * (errors[:-1] + errors[1:]))
+        lines.set_clim(0.0, top)
+        ax.add_collection(lines)
+        figure.colorbar(lines, ax=ax, fraction=0.046, pad=0.02).set_label("translation error [m]")
+    ax.plot(*reference_xy[0], "o", color="0.3", markersize=5, zorder=3)
+    ax.autoscale_view()
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(loc="best", fontsize=8)
+    ax.grid(True, linewidth=0.3)
+    ax_error.plot(np.arange(len(errors)), errors, "-", color="tab:blue", linewidth=1.0)
+    ax_error.set_xlabel("pose (matched, in time order)")
+    ax_error.set_ylabel("translation error after alignment [m]")
+    ax_error.set_ylim(0, top * 1.05)
+    ax_error.grid(True, linewidth=0.3)
+    if title:
+        figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
+    with atomic_write(path, "wb") as stream:
+        figure.savefig(stream, format="png")
+    plt.close(figure)
+
+
 def save_comparison_png(path: str, panels, truth=None, title: str = "", k: float = 3.0, panel_size: float = 5.0) -> None:
     """Maps side by side, in the manner of the thesis's Fig. 3.9-3.12: ``panels`` is a
     list of (title, CellArrays, path (P, 2) or None); ``truth`` a Footprint drawn in grey

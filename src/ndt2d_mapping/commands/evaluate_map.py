@@ -3,6 +3,8 @@
     evaluate_map maps/obstacles.yaml --world obstacles       # against the world's true surfaces
     evaluate_map --log csail-corrected.log.gz                # real data: even scans build, odd ones score
     evaluate_map maps/rooms.yaml --world rooms --json
+    evaluate_map --trajectory truth.tum est.tum              # ATE and relation error of a trajectory (TUM files)
+    evaluate_map --trajectory truth.tum est.tum --plot ate.png
 """
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ import math
 import sys
 from typing import Dict, List
 
-from ..errors import ConfigError, LogFormatError, MapFileError, WorldError
+from ..errors import ConfigError, LogFormatError, MapFileError, TrajectoryError, WorldError
 from .build_map import json_safe
 from ..mapping import DEFAULT_PRESET, load_preset
 
@@ -50,6 +52,51 @@ def table(values: Dict[str, float], rows: List[tuple], title: str = "") -> str:
     return "\n".join(lines)
 
 
+def trajectory_report(evaluation) -> str:
+    """The ATE and relation-error tables of a :class:`~ndt2d_mapping.trajectory.TrajectoryEvaluation`."""
+    a, association = evaluation.absolute, evaluation.association
+    lines = ["{} (estimate) against {} (reference)".format(evaluation.estimate.source, evaluation.reference.source),
+             "  " + association.describe(),
+             "  alignment (SE(2), estimate onto reference): x {:+.3f} m, y {:+.3f} m, yaw {:+.2f} deg".format(
+                 a.alignment[0], a.alignment[1], math.degrees(a.alignment[2])),
+             "absolute trajectory error (ATE), {} poses:".format(a.count),
+             "  translation [m]:   RMSE {:.4f}   mean {:.4f}   median {:.4f}   max {:.4f}   std {:.4f}".format(
+                 a.rmse, a.mean, a.median, a.max, a.std),
+             "  rotation [deg]:    RMSE {:.3f}   mean {:.3f}   max {:.3f}".format(
+                 a.rotation_rmse_deg, a.rotation_mean_deg, a.rotation_max_deg),
+             "relation error (Kuemmerle et al. 2009; pairs i, i+k of matched poses):",
+             "  {:>5} {:>7} {:>14} {:>14} {:>14} {:>16} {:>16} {:>16}".format(
+                 "k", "pairs", "trans mean [m]", "trans RMSE [m]", "trans max [m]", "rot mean [deg]",
+                 "rot RMSE [deg]", "rot max [deg]")]
+    for r in evaluation.relations:
+        if not r.pairs:
+            lines.append("  {:>5} {:>7} {:>14}".format(r.label, 0, "n/a"))
+            continue
+        lines.append("  {:>5} {:>7} {:>14.4f} {:>14.4f} {:>14.4f} {:>16.3f} {:>16.3f} {:>16.3f}".format(
+            r.label, r.pairs, r.translation_mean, r.translation_rmse, r.translation_max, r.rotation_mean_deg,
+            r.rotation_rmse_deg, r.rotation_max_deg))
+    return "\n".join(lines)
+
+
+def evaluate_trajectories(truth_path: str, estimate_path: str, max_diff: float, steps, align: bool = True,
+                          plot: str = None):
+    """Read two TUM files and compare them; with ``plot`` also draw them (PNG)."""
+    from ..trajectory import evaluate, read_tum
+
+    evaluation = evaluate(read_tum(truth_path), read_tum(estimate_path), max_diff, steps, align)
+    if plot:
+        from ..viz import save_trajectory_png, use_backend
+
+        use_backend(False)
+        a = evaluation.absolute
+        reference = evaluation.reference.poses[evaluation.association.reference_indices]
+        save_trajectory_png(plot, reference[:, :2], a.aligned[:, :2], a.translation_errors,
+                            title="{} against {}: ATE RMSE {:.3f} m, {} poses".format(
+                                estimate_path, truth_path, a.rmse, a.count),
+                            labels=("truth", "estimate, aligned" if align else "estimate"))
+    return evaluation
+
+
 def evaluate_against_world(map_path: str, world: str, height: float = None) -> Dict[str, float]:
     from ..experiments import score_world
     from ..mapfile import load_map
@@ -77,8 +124,29 @@ def main(argv=None) -> int:
     p.add_argument("--log", help="instead: a CARMEN log or rosbag; build from its even scans, score the odd ones")
     p.add_argument("--preset", default=DEFAULT_PRESET, help="preset for --log (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table (n/a values as null)")
+    traj = p.add_argument_group("trajectories (TUM files: timestamp x y z qx qy qz qw)")
+    traj.add_argument("--trajectory", nargs=2, metavar=("TRUTH", "EST"),
+                      help="instead: the ATE after SE(2) alignment and the relation error of EST against TRUTH")
+    traj.add_argument("--max-diff", type=float, default=0.01,
+                      help="largest timestamp difference of matched poses [s] (default: %(default)s, as evo's)")
+    traj.add_argument("--steps", type=int, nargs="+", default=[1, 2, 5, 10], metavar="K",
+                      help="relation error between poses i and i+K (default: 1 2 5 10)")
+    traj.add_argument("--no-align", action="store_true", help="the ATE of EST as it is, without the SE(2) alignment")
+    traj.add_argument("--plot", metavar="PNG", help="also draw both trajectories, the estimate coloured by its error")
     args = p.parse_args(argv)
     try:
+        if args.trajectory:
+            if args.map or args.log or args.world:
+                p.error("--trajectory compares two TUM files; give no map, --world or --log with it")
+            evaluation = evaluate_trajectories(args.trajectory[0], args.trajectory[1], args.max_diff, args.steps,
+                                               not args.no_align, args.plot)
+            if args.json:
+                print(json.dumps(json_safe(evaluation.as_dict()), indent=2))
+            else:
+                print(trajectory_report(evaluation))
+                if args.plot:
+                    print("wrote " + args.plot)
+            return 0
         if args.log:
             from ..offline import build, open_records
 
@@ -93,7 +161,7 @@ def main(argv=None) -> int:
                 p.error("give a map and --world, or --log")
             values = evaluate_against_world(args.map, args.world, args.height)
             rows, title = TRUTH_ROWS, "{} against world {}".format(args.map, args.world)
-    except (ConfigError, MapFileError, WorldError, LogFormatError) as error:
+    except (ConfigError, MapFileError, WorldError, LogFormatError, TrajectoryError) as error:
         print("evaluate_map: error: {}".format(error), file=sys.stderr)
         return 2
     if args.json:
