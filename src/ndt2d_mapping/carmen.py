@@ -246,3 +246,92 @@ def timestamps_usable(path: str, keep_partial: bool = True) -> bool:
         return True
     steps = np.diff(np.asarray(stamps, dtype=float))
     return bool(np.mean(steps > 0) >= 0.95 and steps.max() <= 60.0)
+
+
+# ------------------------------------------------------------------------ writing
+NO_RETURN_RANGE = 81.91   # m, written for a beam with no return (the SICK LMS's maximum reading)
+WRITER_HOST = "ndt2d_mapping"
+
+
+def _host(host: str) -> str:
+    if not host or any(c.isspace() for c in host):
+        raise ValueError("a CARMEN hostname is one word, got {!r}".format(host))
+    return host
+
+
+def _stamps(stamp: float, logger_stamp: Optional[float]) -> Tuple[float, float]:
+    stamp = float(stamp)
+    logger_stamp = stamp if logger_stamp is None else float(logger_stamp)
+    if not (math.isfinite(stamp) and math.isfinite(logger_stamp)):
+        raise ValueError("CARMEN timestamps must be finite, got {} and {}".format(stamp, logger_stamp))
+    return stamp, logger_stamp
+
+
+def _pose_text(pose) -> str:
+    values = [float(v) for v in pose]
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise ValueError("a CARMEN pose is 3 finite numbers (x, y, theta), got {!r}".format(pose))
+    return "{:.6f} {:.6f} {:.6f}".format(*values)
+
+
+def format_flaser(ranges, pose, odom_pose, stamp: float, host: str = WRITER_HOST,
+                  logger_stamp: Optional[float] = None, no_return: float = NO_RETURN_RANGE) -> str:
+    """One FLASER line (no newline): ``ranges`` (n,) [m] in beam order (right to left),
+    each in its shortest exact form, a non-finite one (no return) as ``no_return``;
+    ``pose`` the laser's pose and ``odom_pose`` the robot centre's odometry (x, y, θ)
+    to 1e-6; ``stamp`` the ipc timestamp [s] and ``logger_stamp`` (default: the same)
+    to 1 µs.  :func:`read_carmen` reads ``no_return`` back as +inf when it is at or
+    beyond the reader's range_max (PARAM robot_front_laser_max, default 81 m)."""
+    ranges = np.asarray(ranges, dtype=float).reshape(-1)
+    if not len(ranges):
+        raise ValueError("a FLASER needs at least one range")
+    ranges = np.where(np.isfinite(ranges), ranges, float(no_return))
+    stamp, logger_stamp = _stamps(stamp, logger_stamp)
+    return "FLASER {} {} {} {} {:.6f} {} {:.6f}".format(len(ranges), " ".join(repr(float(r)) for r in ranges),
+                                                        _pose_text(pose), _pose_text(odom_pose), stamp, _host(host),
+                                                        logger_stamp)
+
+
+def format_odom(pose, linear: float, angular: float, stamp: float, accel: float = 0.0, host: str = WRITER_HOST,
+                logger_stamp: Optional[float] = None) -> str:
+    """One ODOM line: the robot centre's odometry pose (x, y, θ), translational [m/s]
+    and rotational [rad/s] velocity, acceleration, ipc and logger timestamps [s]."""
+    stamp, logger_stamp = _stamps(stamp, logger_stamp)
+    return "ODOM {} {:.6f} {:.6f} {:.6f} {:.6f} {} {:.6f}".format(_pose_text(pose), float(linear), float(angular),
+                                                                  float(accel), stamp, _host(host), logger_stamp)
+
+
+def format_param(name: str, value: str, stamp: float = 0.0, host: str = WRITER_HOST,
+                 logger_stamp: Optional[float] = None) -> str:
+    """One PARAM line; ``name`` and ``value`` are single words."""
+    for what, text in (("name", name), ("value", value)):
+        if not str(text) or any(c.isspace() for c in str(text)):
+            raise ValueError("a CARMEN PARAM {} is one word, got {!r}".format(what, text))
+    stamp, logger_stamp = _stamps(stamp, logger_stamp)
+    return "PARAM {} {} {:.6f} {} {:.6f}".format(name, value, stamp, _host(host), logger_stamp)
+
+
+def write_carmen(path: str, lines) -> int:
+    """Write log ``lines`` (strings without newlines: :func:`format_flaser`, ``#``
+    comments, …) atomically; gzipped when ``path`` ends with ``.gz`` (with no time in
+    the gzip header, so the same lines give the same bytes).  Returns the line count."""
+    import io
+
+    from .mapfile import atomic_write
+
+    count = 0
+    with atomic_write(path, "wb") as raw:
+        binary = gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) if path.endswith(".gz") else None
+        stream = io.TextIOWrapper(binary if binary is not None else raw, encoding="ascii", newline="\n")
+        try:
+            for line in lines:
+                if "\n" in line:
+                    raise ValueError("a CARMEN line holds no newline: {!r}".format(line[:80]))
+                stream.write(line + "\n")
+                count += 1
+            stream.flush()
+        finally:
+            stream.detach()
+            if binary is not None:
+                binary.close()
+    return count
