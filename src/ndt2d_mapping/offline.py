@@ -34,6 +34,8 @@ class BuildReport:
     skipped_messages: Dict[str, int] = field(default_factory=dict)
     error: Optional[str] = None          # what stopped reading early (keep_partial)
     held_out: Optional[HeldOutScores] = None
+    # (scan stamp [s], laser pose (3,) at that stamp) of every scan mapped, in order
+    trajectory: List[Tuple[float, np.ndarray]] = field(default_factory=list)
 
     @property
     def scans_per_second(self) -> float:
@@ -78,7 +80,8 @@ def open_records(path: str, **options) -> Tuple[Iterator[Tuple[object, np.ndarra
 def build(config: MappingConfig, records: Iterator[Tuple[object, np.ndarray]], source: str = "",
           progress: Optional[Callable[[int], None]] = None, held_out: bool = False,
           frame_id: str = "odom") -> Tuple[MappingSession, BuildReport]:
-    """Map ``records``; with ``held_out`` map the even scans and score the odd ones."""
+    """Map ``records``; with ``held_out`` map the even scans and score the odd ones.
+    ``report.trajectory`` gets (stamp, laser pose) of every scan mapped."""
     session = MappingSession(config, frame_id)
     report = BuildReport(source)
     test_points: List[np.ndarray] = []
@@ -96,6 +99,9 @@ def build(config: MappingConfig, records: Iterator[Tuple[object, np.ndarray]], s
         else:
             if session.mapper.integrate(scan, pose) is None:
                 session.record_pose(pose if np.ndim(pose) == 1 else pose[-1])
+                # The pose at the scan's stamp: per-ray poses start at the first ray's.
+                report.trajectory.append((float(scan.stamp), np.array(pose if np.ndim(pose) == 1 else pose[0],
+                                                                      dtype=float)))
         if progress is not None and report.scans_read % 50 == 0:
             progress(report.scans_read)
     report.seconds = time.perf_counter() - started

@@ -70,6 +70,9 @@ def parser() -> argparse.ArgumentParser:
                    help="print the summary as JSON: input, preset, scans_read, seconds, scans_per_second, "
                         "skipped_messages, stopped_by, scans_without_pose, files, map (and held_out with --held-out)")
     p.add_argument("--no-png", action="store_true", help="do not draw the PNG")
+    p.add_argument("--trajectory", metavar="FILE",
+                   help="also write the laser pose of every scan mapped, at the scan's own timestamp, as a TUM file "
+                        "(timestamp x y z qx qy qz qw; for evaluate_map --trajectory or evo)")
     bag = p.add_argument_group("rosbag input")
     bag.add_argument("--topic", help="LaserScan topic (default: the first one in the bag)")
     bag.add_argument("--odom-topic", help="Odometry topic, used when the bag has no /tf (default: the first one)")
@@ -119,6 +122,22 @@ def main(argv=None) -> int:
     except OSError as error:
         print("build_map: error: cannot write {}: {}".format(output, error), file=sys.stderr)
         return 2
+    if args.trajectory:
+        from ..errors import TrajectoryError
+        from ..trajectory import Trajectory, write_tum
+
+        try:
+            mapped = Trajectory.from_records(report.trajectory)
+            write_tum(args.trajectory, mapped.stamps, mapped.poses, ["laser poses of {}, preset {}".format(
+                args.input, config.preset)])
+        except TrajectoryError as error:   # the log's stamps cannot be a trajectory's (CSAIL's repeat)
+            print("build_map: error: --trajectory: {} (corrupt_odometry writes logs with a clock)".format(error),
+                  file=sys.stderr)
+            return 2
+        except OSError as error:
+            print("build_map: error: cannot write {}: {}".format(args.trajectory, error), file=sys.stderr)
+            return 2
+        written["trajectory"] = args.trajectory
     summary = {
         "input": args.input, "preset": config.preset, "scans_read": report.scans_read,
         "seconds": round(report.seconds, 3), "scans_per_second": round(report.scans_per_second, 1),
