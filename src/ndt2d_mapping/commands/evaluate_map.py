@@ -158,7 +158,7 @@ def main(argv=None) -> int:
                 args.log, config.preset)
         else:
             if not args.map or not args.world:
-                p.error("give a map and --world, or --log")
+                p.error("give a map and --world, --log, or --trajectory TRUTH EST")
             values = evaluate_against_world(args.map, args.world, args.height)
             rows, title = TRUTH_ROWS, "{} against world {}".format(args.map, args.world)
     except (ConfigError, MapFileError, WorldError, LogFormatError, TrajectoryError) as error:
