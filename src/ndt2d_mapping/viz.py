@@ -199,7 +199,7 @@ def save_trajectory_png(path: str, reference_xy, estimate_xy, errors, title: str
     top = max(float(errors.max()) if len(errors) else 0.0, 1e-6)
     if len(estimate_xy) >= 2:
         segments = np.stack([estimate_xy[:-1], estimate_xy[1:]], axis=1)
-        lines = LineCollection(segments, cmap="viridis", linewidths=1.6, zorder=2, label=labels[1])
+        lines = LineCollection(segments, cmap="viridis", linewidths=1.6, zorder=2)
         lines.set_array(0.5 * (errors[:-1] + errors[1:]))
         lines.set_clim(0.0, top)
         ax.add_collection(lines)
@@ -209,7 +209,12 @@ def save_trajectory_png(path: str, reference_xy, estimate_xy, errors, title: str
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.legend(loc="best", fontsize=8)
+    from matplotlib.lines import Line2D
+
+    ax.legend([Line2D([], [], color="0.55", linewidth=1.2),
+               Line2D([], [], color=plt.get_cmap("viridis")(0.5), linewidth=1.6),
+               Line2D([], [], marker="o", color="0.3", linestyle="none", markersize=5)],
+              [labels[0], labels[1] + ", coloured by its error", "start"], loc="best", fontsize=8)
     ax.grid(True, linewidth=0.3)
     ax_error.plot(np.arange(len(errors)), errors, "-", color="tab:blue", linewidth=1.0)
     ax_error.set_xlabel("pose (matched, in time order)")
