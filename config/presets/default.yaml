@@ -1,7 +1,11 @@
-# The default mapping preset: better than every variant of the thesis.
-# Every key may be overridden by a parameter of the data_handle node (same name).
+# The default mapping preset: SLAM.  The odometry is corrected by NDT scan matching
+# against a local map of recent keyframes, keyframes form a pose graph with loop
+# closures (GTSAM ISAM2), and the map is every keyframe's points at its optimised pose.
+# On top of the cell model that improves on every variant of the thesis (the preset
+# known_poses is the same without SLAM).  Every key may be overridden by a parameter
+# of the data_handle node (same name).
 #
-# What it changes, and why (see ../../../shared/reference/thesis-summary.md, "Known
+# What the cells change from the thesis, and why (the thesis summary's "Known
 # weaknesses worth fixing"):
 # - pose per ray from tf at the ray's own time, so scans taken while driving and
 #   turning land where they were taken (the thesis's doubled walls came from using the
@@ -48,3 +52,78 @@ gating_linear_speed: 0.01
 ellipse_sigma: 3.0
 # Ranges beyond this are not used [m] (.inf: every valid range up to range_max).
 max_range: .inf
+
+# ---------------------------------------------------------------- SLAM: scan matching
+# Correct the odometry by matching each scan to the local map (false: trust the poses).
+scan_matching: true
+# Scans after less motion than this since the last matched one (by odometry) are not
+# matched: the odometry carries the pose from there [m, rad] (default 0.1, 0.035).
+match_min_distance: 0.1
+match_min_angle: 0.035
+# Scan points are thinned to one per this square before matching [m] (default 0.1) ...
+match_resolution: 0.1
+# ... and to at most this many points (default 400).
+match_max_points: 400
+# NDT levels, coarse to fine: cell sizes of the local map's normal distributions [m]
+# (default [1.0, 0.5]; each with four grids offset by half a cell).
+match_cell_sizes: [1.0, 0.5]
+# A match needs this share of its points within 3 sigma of a cell, else the
+# odometry is kept and the scan counted as failed (default 0.35).
+match_min_overlap: 0.35
+# A direction constrained less than this fraction of the best-constrained one (a
+# corridor's axis) is degenerate: the odometry is kept along it (default 0.04).
+degeneracy_ratio: 0.04
+# The odometry prediction's uncertainty, the prior of each match: a base standard
+# deviation [m, rad] (default 0.03, 0.0175) ...
+prediction_stddev_xy: 0.03
+prediction_stddev_yaw: 0.0175
+# ... growing with the motion: sigma_xy += this x distance [m/m] (default 0.1),
+# sigma_yaw += this x rotation [rad/rad] (default 0.1) + this x distance [rad/m]
+# (default 0.035, 2 deg per metre).
+odometry_error_distance: 0.1
+odometry_error_rotation: 0.1
+odometry_error_yaw_per_metre: 0.035
+# Without odometry (a laser-only bag or log): constant velocity, with this standard
+# deviation [m, rad] (default 0.3, 0.175).
+no_odometry_stddev_xy: 0.3
+no_odometry_stddev_yaw: 0.175
+
+# ---------------------------------------------------------------- SLAM: keyframes
+# A new keyframe after this much travel or turn since the last one [m, rad]
+# (default 0.5, 0.35).
+keyframe_distance: 0.5
+keyframe_angle: 0.35
+# A keyframe keeps its scan thinned to one point per this square [m] (default 0.05) ...
+keyframe_resolution: 0.05
+# ... and at most this many points: at most 8 x this + 56 bytes per keyframe (default 1000).
+keyframe_max_points: 1000
+# The local map that scans are matched to: the last this many keyframes (default 15).
+local_map_keyframes: 15
+
+# ---------------------------------------------------------------- SLAM: loop closure
+# Search for loop closures (old keyframes the robot is back at) (default true).
+loop_closure: true
+# Only keyframes at least this far back along the path are candidates [m] (default 10).
+loop_min_travel: 10.0
+# Candidates lie within this radius of the current estimate [m] (default 1.5) ...
+loop_search_radius: 1.5
+# ... plus this x the path travelled since the robot last closed a loop [m/m] (default 0.05) ...
+loop_drift_rate: 0.05
+# ... at most this [m] (default 8).  The correlative search covers the same window.
+loop_max_search_radius: 8.0
+# Headings searched around the estimate [rad] (default 0.436, 25 deg).
+loop_search_yaw: 0.436
+# Keyframes between two searches (default 3).
+loop_search_interval: 3
+# Keyframes around a candidate that form its submap (default 10) ...
+loop_submap_keyframes: 10
+# ... and the current keyframes matched against it (default 5).
+loop_query_keyframes: 5
+# A closure needs this share of the query within 3 sigma of the submap (default 0.55) ...
+loop_min_overlap: 0.55
+# ... and no other place (1 m or 10 deg away) scoring above this fraction of the best
+# (default 0.9): a corridor or a row of identical rooms is not a place.
+loop_max_ambiguity: 0.9
+# Robust kernel of loop edges, so that one wrong closure cannot fold the map:
+# cauchy | huber | none (default cauchy).
+loop_kernel: cauchy

@@ -10,15 +10,17 @@ import math
 import os
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, Dict, Mapping, Optional, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 import yaml
 
+from . import se2
 from .errors import ConfigError
 from .ndt import NDTConfig, NDTGrid
 from .poses import PoseHistory
 from .scan import NO_VALID_RANGES, ScanData, ScanRejected, beam_times, scan_points, validate_scan
+from .slam.estimator import SlamConfig
 
 PACKAGE_ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 PRESETS_DIR = os.path.join(PACKAGE_ROOT, "config", "presets")
@@ -37,6 +39,8 @@ class MappingConfig:
     """Everything that decides how a map is built (the NDT cells plus the pipeline)."""
 
     ndt: NDTConfig = field(default_factory=NDTConfig)
+    # SLAM off unless a preset turns scan_matching on: the poses given are trusted.
+    slam: SlamConfig = field(default_factory=lambda: SlamConfig(scan_matching=False))
     pose_source: str = "tf"               # tf: pose per ray at its time; odom: the latest odometry
     gating: str = "none"                  # none | no_rotation | stationary_only
     gating_linear_speed: float = 0.01     # m/s; slower counts as standing still
@@ -47,6 +51,14 @@ class MappingConfig:
 
     def validate(self) -> "MappingConfig":
         self.ndt.validate()
+        self.slam.validate()
+        if self.slam.scan_matching and self.ndt.cell_update != "exact":
+            raise ConfigError("parameter 'scan_matching: true' rebuilds the map from keyframes at their corrected "
+                              "poses, which needs 'cell_update: exact' (got {!r}); the thesis's update rules trust the "
+                              "poses they are given".format(self.ndt.cell_update))
+        if self.slam.scan_matching and self.pose_source != "tf":
+            raise ConfigError("parameter 'scan_matching: true' needs 'pose_source: tf' (odometry per ray, corrected "
+                              "by the matcher), got {!r}".format(self.pose_source))
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError("parameter 'pose_source' must be one of {}, got {!r}".format(
                 ", ".join(POSE_SOURCES), self.pose_source))
@@ -60,26 +72,35 @@ class MappingConfig:
 
 
 _NDT_KEYS = {f.name for f in fields(NDTConfig)}
-_PIPELINE_KEYS = {f.name for f in fields(MappingConfig)} - {"ndt"}
+_SLAM_KEYS = {f.name for f in fields(SlamConfig)}
+_PIPELINE_KEYS = {f.name for f in fields(MappingConfig)} - {"ndt", "slam"}
+MAPPING_KEYS = frozenset(_NDT_KEYS | _SLAM_KEYS | _PIPELINE_KEYS)
 
 
 def mapping_config_from_dict(values: Mapping[str, Any], base: Optional[MappingConfig] = None) -> MappingConfig:
-    """A :class:`MappingConfig` from flat keys (those of NDTConfig and MappingConfig),
-    over ``base`` (default: the built-in defaults).  Unknown keys are an error."""
+    """A :class:`MappingConfig` from flat keys (those of NDTConfig, SlamConfig and
+    MappingConfig), over ``base`` (default: the built-in defaults).  Unknown keys are an
+    error."""
     base = base or MappingConfig()
-    unknown = set(values) - _NDT_KEYS - _PIPELINE_KEYS
+    unknown = set(values) - MAPPING_KEYS
     if unknown:
         raise ConfigError("unknown mapping parameter(s): {} (known: {})".format(
-            ", ".join(sorted(unknown)), ", ".join(sorted(_NDT_KEYS | _PIPELINE_KEYS))))
-    ndt_values, pipe_values = {}, {}
+            ", ".join(sorted(unknown)), ", ".join(sorted(MAPPING_KEYS))))
+    groups: Dict[str, Dict[str, Any]] = {"ndt": {}, "slam": {}, "pipeline": {}}
     for key, value in values.items():
-        default = getattr(base.ndt, key) if key in _NDT_KEYS else getattr(base, key)
+        group = "ndt" if key in _NDT_KEYS else "slam" if key in _SLAM_KEYS else "pipeline"
+        default = getattr(base.ndt if group == "ndt" else base.slam if group == "slam" else base, key)
         if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if isinstance(default, float) and isinstance(value, str) and value.strip().lower() in ("inf", ".inf"):
             value = math.inf
-        (ndt_values if key in _NDT_KEYS else pipe_values)[key] = value
-    config = replace(base, ndt=replace(base.ndt, **ndt_values), **pipe_values)
+        if isinstance(default, tuple):
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError("parameter {!r} must be a list, got {!r}".format(key, value))
+            value = tuple(float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value)
+        groups[group][key] = value
+    config = replace(base, ndt=replace(base.ndt, **groups["ndt"]), slam=replace(base.slam, **groups["slam"]),
+                     **groups["pipeline"])
     return config.validate()
 
 
@@ -117,7 +138,8 @@ def load_preset(name_or_path: str, overrides: Optional[Mapping[str, Any]] = None
 def config_as_dict(config: MappingConfig) -> Dict[str, Any]:
     """Flat dict of a MappingConfig (the keys of a preset file)."""
     flat = asdict(config.ndt)
-    flat.update({k: v for k, v in asdict(config).items() if k != "ndt"})
+    flat.update({k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config.slam).items()})
+    flat.update({k: v for k, v in asdict(config).items() if k not in ("ndt", "slam")})
     return flat
 
 
@@ -140,11 +162,9 @@ class MapStatistics:
 def compose(pose, offset) -> np.ndarray:
     """Pose(s) (…, 3) ⊕ offset (x, y, yaw) in the robot frame: the laser's pose."""
     pose = np.asarray(pose, dtype=float)
-    ox, oy, oyaw = offset
-    if ox == 0.0 and oy == 0.0 and oyaw == 0.0:
+    if offset[0] == 0.0 and offset[1] == 0.0 and offset[2] == 0.0:
         return pose
-    c, s = np.cos(pose[..., 2]), np.sin(pose[..., 2])
-    return np.stack([pose[..., 0] + c * ox - s * oy, pose[..., 1] + s * ox + c * oy, pose[..., 2] + oyaw], -1)
+    return se2.compose(pose, np.asarray(offset, dtype=float))
 
 
 def ray_poses(scan: ScanData, history: PoseHistory, tolerance: float = 0.0) -> np.ndarray:
@@ -163,6 +183,13 @@ class Mapper:
         self.config = config.validate()
         self.grid = grid if grid is not None else NDTGrid(config.ndt)
         self.stats = MapStatistics()
+        self.last_pose: Optional[np.ndarray] = None     # laser pose at the last used scan's stamp
+        self._stamps: List[float] = []
+        self._poses: List[np.ndarray] = []
+
+    def trajectory(self) -> Tuple[np.ndarray, np.ndarray]:
+        """(stamps (S,), laser poses (S, 3)) at the stamp of every scan used."""
+        return np.array(self._stamps), np.array(self._poses).reshape(-1, 3)
 
     def gate(self, max_linear: float, max_angular: float) -> Optional[str]:
         """Reason to skip a scan taken while the robot moved at up to ``max_linear`` m/s
@@ -203,6 +230,9 @@ class Mapper:
         self.stats.points_refused += self.grid.points_refused - refused_before
         self.grid.update()
         self.stats.scans_used += 1
+        self.last_pose = np.array(poses if np.ndim(poses) == 1 else poses[0], dtype=float)
+        self._stamps.append(float(scan.stamp))
+        self._poses.append(self.last_pose)
         elapsed = time.perf_counter() - started
         self.stats.processing_time += elapsed
         self.stats.last_processing_time = elapsed

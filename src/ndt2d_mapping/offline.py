@@ -16,11 +16,13 @@ from typing import Callable, Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
+from . import se2
 from .carmen import CarmenLog, CarmenScan, LaserGeometry, laser_pose, read_carmen
 from .errors import LogFormatError
-from .mapping import MappingConfig
+from .mapping import NO_POSE, MappingConfig
 from .metrics import HeldOutScores, score_held_out
-from .scan import ScanRejected, scan_points, validate_scan
+from .ndt import NDTGrid
+from .scan import deskewed_points, validate_scan
 from .session import MappingSession
 
 
@@ -45,17 +47,19 @@ class BuildReport:
 def carmen_records(path: str, pose: str = "corrected", laser_offset: Optional[float] = None,
                    geometry: Optional[LaserGeometry] = None, keep_partial: bool = False,
                    log: Optional[CarmenLog] = None) -> Iterator[Tuple[object, np.ndarray]]:
-    """(scan, laser pose) of every FLASER: ``pose`` 'corrected' (the logged, SLAM-corrected
-    pose, which is the laser's) or 'odometry' (the robot's centre, moved forward by the
-    log's robot_frontlaser_offset); ``laser_offset`` (m ahead of the chosen pose) replaces
-    that default offset.  See :func:`~ndt2d_mapping.carmen.laser_pose`."""
-    if pose not in ("corrected", "odometry"):
-        raise ValueError("pose must be 'corrected' or 'odometry', got {!r}".format(pose))
+    """(scan, laser pose) of every FLASER: ``pose`` 'corrected' (FLASER's logged x y θ, the
+    laser's pose: corrected by someone's SLAM in a corrected log, the odometry in a raw
+    one), 'odometry' (odom_x odom_y odom_θ, the robot's centre, moved forward by the log's
+    robot_frontlaser_offset) or 'none' (no pose: SLAM from the laser alone);
+    ``laser_offset`` (m ahead of the chosen pose) replaces that default offset.  See
+    :func:`~ndt2d_mapping.carmen.laser_pose`."""
+    if pose not in ("corrected", "odometry", "none"):
+        raise ValueError("pose must be 'corrected', 'odometry' or 'none', got {!r}".format(pose))
     log = log if log is not None else CarmenLog()
     for record in read_carmen(path, geometry, keep_partial, log):
         if not isinstance(record, CarmenScan):
             continue
-        yield record.scan, laser_pose(record, pose, log.params, laser_offset)
+        yield record.scan, (None if pose == "none" else laser_pose(record, pose, log.params, laser_offset))
 
 
 def open_records(path: str, **options) -> Tuple[Iterator[Tuple[object, np.ndarray]], object]:
@@ -80,36 +84,50 @@ def open_records(path: str, **options) -> Tuple[Iterator[Tuple[object, np.ndarra
 def build(config: MappingConfig, records: Iterator[Tuple[object, np.ndarray]], source: str = "",
           progress: Optional[Callable[[int], None]] = None, held_out: bool = False,
           frame_id: str = "odom") -> Tuple[MappingSession, BuildReport]:
-    """Map ``records``; with ``held_out`` map the even scans and score the odd ones.
-    ``report.trajectory`` gets (stamp, laser pose) of every scan mapped."""
+    """Map ``records`` ((scan, laser poses) pairs: the truth for presets that trust the
+    poses, odometry for SLAM, None for no odometry).  ``report.trajectory`` gets (stamp,
+    laser pose) of every scan mapped (with SLAM: the optimised estimate); with
+    ``held_out`` the odd scans are scored against a map of the even ones, each at its
+    estimated pose."""
     session = MappingSession(config, frame_id)
     report = BuildReport(source)
-    test_points: List[np.ndarray] = []
+    scans_kept: List[np.ndarray] = []     # each used scan's points in its own frame (held_out)
     started = time.perf_counter()
-    for index, (scan, pose) in enumerate(records):
+    for scan, pose in records:
         report.scans_read += 1
-        if held_out and index % 2 == 1:
-            try:
-                valid = validate_scan(scan)
-            except ScanRejected:
-                continue
-            if config.max_range != math.inf:
-                valid &= np.asarray(scan.ranges) <= config.max_range
-            test_points.append(scan_points(scan, pose, valid)[0])
-        else:
-            if session.mapper.integrate(scan, pose) is None:
-                session.record_pose(pose if np.ndim(pose) == 1 else pose[-1])
-                # The pose at the scan's stamp: per-ray poses start at the first ray's.
-                report.trajectory.append((float(scan.stamp), np.array(pose if np.ndim(pose) == 1 else pose[0],
-                                                                      dtype=float)))
+        if pose is None and not session.slam:
+            session.mapper.skip(NO_POSE)
+        elif session.mapper.integrate(scan, pose) is None:
+            session.record_pose(session.mapper.last_pose)
+            if held_out:
+                scans_kept.append(_own_frame_points(config, scan, pose))
         if progress is not None and report.scans_read % 50 == 0:
             progress(report.scans_read)
+    stamps, poses = session.mapper.trajectory()
     report.seconds = time.perf_counter() - started
+    report.trajectory = list(zip(stamps.tolist(), poses))
     if held_out:
-        points = np.vstack(test_points) if test_points else np.zeros((0, 2))
-        report.held_out = score_held_out(session.grid.parameters(), config.ndt.cell_size, points,
-                                         config.ellipse_sigma)
+        report.held_out = held_out_scores(config, poses, scans_kept)
     return session, report
+
+
+def _own_frame_points(config: MappingConfig, scan, pose) -> np.ndarray:
+    valid = validate_scan(scan)
+    if config.max_range != math.inf:
+        valid &= np.asarray(scan.ranges) <= config.max_range
+    return deskewed_points(scan, pose if pose is not None else np.zeros(3), valid).astype(np.float32)
+
+
+def held_out_scores(config: MappingConfig, poses: np.ndarray, scans: List[np.ndarray]) -> HeldOutScores:
+    """Score the odd scans (points in their own frame, at ``poses``) against the NDT map of
+    the even ones."""
+    grid = NDTGrid(config.ndt)
+    for k in range(0, len(scans), 2):
+        grid.add_points(se2.transform_points(poses[k], scans[k]))
+    grid.update()
+    odd = [se2.transform_points(poses[k], scans[k]) for k in range(1, len(scans), 2)]
+    points = np.vstack(odd) if odd else np.zeros((0, 2))
+    return score_held_out(grid.parameters(), config.ndt.cell_size, points, config.ellipse_sigma)
 
 
 def count_scans(path: str) -> Optional[int]:

@@ -154,3 +154,15 @@ def scan_points(scan: ScanData, poses, valid: np.ndarray = None) -> Tuple[np.nda
     np.multiply(ranges, np.sin(heading), out=points[:, 1])
     points += poses[:, 0:2]
     return (points if every else points[index]), index
+
+
+def deskewed_points(scan: ScanData, poses, valid: np.ndarray = None) -> np.ndarray:
+    """(M, 2) a scan's usable points in the laser frame at its stamp (the first ray's
+    time), each ray moved by the laser's motion between the stamp and its own time:
+    ``poses`` is the laser pose (3,) for the whole scan or (N, 3) per ray, in any fixed
+    frame."""
+    from . import se2
+
+    poses = np.asarray(poses, dtype=float)
+    relative = np.zeros(3) if poses.ndim == 1 else se2.between(poses[0], poses)
+    return scan_points(scan, relative, valid)[0]

@@ -12,7 +12,8 @@ from typing import Any, Dict, List, Optional
 import numpy as np
 
 from .mapfile import LoadedMap, load_map, save_map
-from .mapping import Mapper, MappingConfig
+from .mapping import MappingConfig
+from .slam.mapper import SlamMapper, make_mapper
 from .occupancy import map_bounds, occupancy_grid_size, render_occupancy, write_map_server
 
 
@@ -22,8 +23,9 @@ class MappingSession:
     def __init__(self, config: MappingConfig, frame_id: str = "odom", loaded: Optional[LoadedMap] = None):
         self.config = config
         self.frame_id = frame_id
-        self.mapper = Mapper(config, loaded.grid if loaded is not None else None)
+        self.mapper = make_mapper(config, loaded.grid if loaded is not None else None)
         self._path: List[tuple] = []
+        self._slam_path = (None, np.zeros((0, 3)))   # (trajectory length, thinned path) cache
         self.pose: Optional[tuple] = None
         self.loaded_from: Optional[str] = None
 
@@ -47,8 +49,19 @@ class MappingSession:
             self._path.append(self.pose)
 
     @property
+    def slam(self) -> bool:
+        return isinstance(self.mapper, SlamMapper)
+
+    @property
     def path(self) -> np.ndarray:
-        """(P, 3) recorded poses, the latest pose last."""
+        """(P, 3) recorded poses, a point every 5 cm and the latest pose last (with SLAM:
+        the corrected trajectory)."""
+        if self.slam:
+            stamps, poses = self.mapper.trajectory()
+            key = (len(stamps), self.mapper.estimator.version)
+            if self._slam_path[0] != key:
+                self._slam_path = (key, thin_path(poses, 0.05))
+            return self._slam_path[1]
         points = list(self._path)
         if self.pose is not None and (not points or points[-1] != self.pose):
             points.append(self.pose)
@@ -121,3 +134,21 @@ class MappingSession:
         if s["points_refused"]:
             lines.append("points refused beyond max_extent: {}".format(s["points_refused"]))
         return "\n".join(lines)
+
+
+def thin_path(poses: np.ndarray, min_step: float) -> np.ndarray:
+    """(P, 3) of ``poses`` (N, 3): the first, then each one ``min_step`` m or more from the
+    last one kept, and the last."""
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    if len(poses) < 3:
+        return poses.copy()
+    kept = [0]
+    x, y = poses[0, 0], poses[0, 1]
+    step2 = min_step * min_step
+    for i, (px, py) in enumerate(poses[:, :2].tolist()):
+        if (px - x) ** 2 + (py - y) ** 2 >= step2:
+            kept.append(i)
+            x, y = px, py
+    if kept[-1] != len(poses) - 1:
+        kept.append(len(poses) - 1)
+    return poses[kept]

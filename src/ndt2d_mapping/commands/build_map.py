@@ -78,8 +78,10 @@ def parser() -> argparse.ArgumentParser:
     bag.add_argument("--odom-topic", help="Odometry topic, used when the bag has no /tf (default: the first one)")
     bag.add_argument("--fixed-frame", default="odom", help="tf frame the map is built in (default: %(default)s)")
     log = p.add_argument_group("CARMEN input")
-    log.add_argument("--pose", choices=("corrected", "odometry"), default="corrected",
-                     help="FLASER pose to use: the logged (corrected) pose or the raw odometry (default: %(default)s)")
+    log.add_argument("--pose", choices=("corrected", "odometry", "none"), default="corrected",
+                     help="FLASER pose to use: its logged x y theta (the laser's pose: the odometry in a raw log, "
+                          "someone's SLAM in a corrected one), its odom_x odom_y odom_theta (the robot's centre), or "
+                          "none (SLAM from the laser alone) (default: %(default)s)")
     log.add_argument("--laser-offset", type=float,
                      help="laser ahead of the chosen pose [m] (default: 0 with --pose corrected, as FLASER's logged "
                           "pose is the laser's; PARAM robot_frontlaser_offset with --pose odometry, the robot's centre)")

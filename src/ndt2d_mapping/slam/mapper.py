@@ -1,0 +1,135 @@
+"""The mapper with SLAM: the interface of :class:`~ndt2d_mapping.mapping.Mapper`
+(``integrate``, ``skip``, ``grid``, ``stats``, ``last_pose``, ``trajectory``), but the
+poses it is given are odometry, which the :class:`~.estimator.SlamEstimator` corrects,
+and the map is every keyframe's points at its optimised pose.
+
+The NDT grid is rebuilt from the keyframes when it is read and the keyframe poses have
+changed since (a new keyframe only adds its points; an optimisation that moved any
+keyframe by more than ``rebuild_tolerance`` rebuilds it all), so the map follows every
+loop closure, and reading it is cheap otherwise.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Optional, Tuple
+
+import numpy as np
+
+from .. import se2
+from ..mapping import MappingConfig, MapStatistics, NO_VALID_RANGES
+from ..ndt import NDTGrid
+from ..scan import ScanData, ScanRejected, deskewed_points, validate_scan
+from .estimator import FAILED, SlamEstimator
+
+
+class SlamMapper:
+    """Scans with odometry poses in, a corrected map and trajectory out."""
+
+    rebuild_tolerance = (0.005, math.radians(0.1))   # m, rad: keyframe moves that rebuild the grid
+
+    def __init__(self, config: MappingConfig, estimator: Optional[SlamEstimator] = None):
+        self.config = config.validate()
+        self.estimator = estimator if estimator is not None else SlamEstimator(config.slam)
+        self.stats = MapStatistics()
+        self.last_pose: Optional[np.ndarray] = None
+        self.last_estimate = None
+        self._grid = NDTGrid(config.ndt)
+        self._grid_poses = np.zeros((0, 3))        # keyframe poses the grid was built at
+        self._grid_version = -1
+        self.rebuilds = 0
+
+    # ------------------------------------------------------------------ the Mapper interface
+    def integrate(self, scan: ScanData, poses, motion=None) -> Optional[str]:
+        """Add one scan.  ``poses``: the odometry's laser pose (3,) or one per ray (N, 3),
+        or None without odometry (constant velocity).  Returns None when used, else the
+        reason it was skipped."""
+        started = time.perf_counter()
+        self.stats.scans_received += 1
+        try:
+            valid = validate_scan(scan)
+        except ScanRejected as rejected:
+            self.stats.skip(rejected.reason)
+            return rejected.reason
+        if self.config.max_range != math.inf:
+            valid &= np.asarray(scan.ranges, dtype=float) <= self.config.max_range
+            if not valid.any():
+                self.stats.skip(NO_VALID_RANGES)
+                return NO_VALID_RANGES
+        odom = None
+        if poses is not None:
+            poses = np.asarray(poses, dtype=float)
+            odom = poses if poses.ndim == 1 else poses[0]
+            points = deskewed_points(scan, poses, valid)
+        else:
+            points = deskewed_points(scan, np.zeros(3), valid)
+        estimate = self.estimator.process(scan.stamp, points, odom)
+        self.last_estimate = estimate
+        self.last_pose = estimate.pose.copy()
+        self.stats.scans_used += 1
+        self.stats.points_used += len(points)
+        elapsed = time.perf_counter() - started
+        self.stats.processing_time += elapsed
+        self.stats.last_processing_time = elapsed
+        return None
+
+    def skip(self, reason: str) -> str:
+        self.stats.scans_received += 1
+        self.stats.skip(reason)
+        return reason
+
+    def trajectory(self) -> Tuple[np.ndarray, np.ndarray]:
+        """(stamps (S,), laser poses (S, 3) in the map frame) of every scan used, at the
+        current (optimised) keyframe poses."""
+        return self.estimator.trajectory()
+
+    @property
+    def map_to_odom(self) -> np.ndarray:
+        return self.estimator.map_to_odom
+
+    # ------------------------------------------------------------------ the map
+    @property
+    def grid(self) -> NDTGrid:
+        """The NDT grid of every keyframe's points at its current pose."""
+        estimator = self.estimator
+        if estimator.version == self._grid_version:
+            return self._grid
+        poses = estimator.keyframe_poses
+        built = len(self._grid_poses)
+        moved = False
+        if built:
+            old, new = self._grid_poses, poses[:built]
+            moved = bool((se2.distance(old, new) > self.rebuild_tolerance[0]).any() or
+                         (se2.angle_difference(old, new) > self.rebuild_tolerance[1]).any())
+        if moved or built > len(poses):
+            self._grid = NDTGrid(self.config.ndt)
+            built = 0
+            self.rebuilds += 1
+        if len(poses) > built:
+            self._grid.add_points(estimator.keyframes.points_in_map(poses, range(built, len(poses))))
+        self._grid_poses = poses.copy() if built == 0 else np.vstack([self._grid_poses, poses[built:]])
+        self._grid_version = estimator.version
+        return self._grid
+
+    @property
+    def failed_matches(self) -> int:
+        return sum(self.estimator.stats.failed.values())
+
+    def slam_statistics(self) -> dict:
+        out = self.estimator.stats.as_dict()
+        out["keyframe_bytes"] = self.estimator.keyframes.nbytes
+        out["map_rebuilds"] = self.rebuilds
+        return out
+
+
+def make_mapper(config: MappingConfig, grid: Optional[NDTGrid] = None):
+    """The mapper a configuration asks for: :class:`SlamMapper` with scan matching, else
+    the plain :class:`~ndt2d_mapping.mapping.Mapper` (the poses are trusted)."""
+    from ..mapping import Mapper
+
+    if config.slam.scan_matching:
+        return SlamMapper(config)
+    return Mapper(config, grid)
+
+
+__all__ = ["SlamMapper", "make_mapper", "FAILED"]
