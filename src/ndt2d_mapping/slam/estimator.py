@@ -344,6 +344,7 @@ class SlamEstimator:
                 continue
             closed += 1
             loops.last_closure_travel = self.keyframes[j].travel
+            loops.last_closure = j
         self.stats.loops_closed += closed
         self.stats.loop_time += time.perf_counter() - started
         return closed

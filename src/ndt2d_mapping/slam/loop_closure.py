@@ -46,6 +46,7 @@ class LoopConfig:
     submap_keyframes: int = 10           # keyframes around the candidate (its submap)
     query_keyframes: int = 5             # the current keyframe and those before it
     search_interval: int = 3             # keyframes between searches
+    closed_interval: int = 10            # keyframes after an accepted closure before the next search
     max_candidates: int = 2              # candidates verified per search
     min_overlap: float = 0.55            # share of query points within 3σ of the submap
     min_correlative_score: float = 0.35  # mean raster likelihood per point of the best peak
@@ -135,6 +136,7 @@ class LoopCloser:
         self.config = config
         self.matcher = matcher
         self.last_search = -10 ** 9
+        self.last_closure = -10 ** 9
         self.last_closure_travel: Optional[float] = None   # travel at the last accepted closure
         self.searches = 0
         self.verified = 0
@@ -166,7 +168,14 @@ class LoopCloser:
         return chosen
 
     def due(self, j: int) -> bool:
-        return self.config.enabled and j - self.last_search >= self.config.search_interval
+        """Whether to search at keyframe ``j``: every ``search_interval`` keyframes, and
+        only ``closed_interval`` keyframes after an accepted closure (the robot is then
+        consistent with the old map; closing again a metre later adds little)."""
+        if not self.config.enabled:
+            return False
+        if j - self.last_closure < self.config.closed_interval:
+            return False
+        return j - self.last_search >= self.config.search_interval
 
     def verify(self, keyframes, poses: np.ndarray, i: int, j: int, radius: float) -> Optional[LoopCandidate]:
         """Match keyframe ``j`` (with the ``query_keyframes`` before it) against the submap
@@ -184,20 +193,34 @@ class LoopCloser:
         peaks = correlative_search(raster, query, poses[j], radius, cfg.search_yaw, cfg.yaw_step)
         if not peaks:
             return None
-        best_score, best_pose, _ = max(peaks, key=lambda p: p[0])
-        # The best peak that is a different place (far in translation or heading).
-        others = [s for s, p, _ in peaks if abs(math.remainder(p[2] - best_pose[2], 2 * math.pi)) > math.radians(10)]
-        second = max(others, default=0.0)
-        for s, p, scores in peaks:
-            if abs(p[2] - best_pose[2]) < 1e-9:
-                second = max(second, _second_peak(scores, p, best_pose, raster.resolution, cfg.ambiguity_distance,
-                                                  len(query)))
-        ambiguity = second / best_score if best_score > 0 else 1.0
-        if best_score < cfg.min_correlative_score or ambiguity > cfg.max_ambiguity:
+        best_score, best_pose, best_scores = max(peaks, key=lambda p: p[0])
+        if best_score < cfg.min_correlative_score:
             self.rejected += 1
             return None
         result = match(submap, query, best_pose, config=self.matcher)
         if not result.success or result.overlap < cfg.min_overlap or result.degenerate:
+            self.rejected += 1
+            return None
+        # Ambiguity: the best correlative peak that is another place (another heading, or
+        # the same heading more than ambiguity_distance away), refined too.  If it
+        # converges to the same pose it was the same basin; if it converges elsewhere with
+        # nearly the same score, the place is ambiguous (a corridor, identical rooms).
+        rival_score, rival_pose = -1.0, None
+        for score, pose, scores in peaks:
+            if abs(math.remainder(pose[2] - best_pose[2], 2 * math.pi)) > math.radians(10):
+                if score > rival_score:
+                    rival_score, rival_pose = score, pose
+        far_score, far_pose = _far_peak(best_scores, poses[j], best_pose, raster.resolution, cfg.ambiguity_distance)
+        if far_pose is not None and far_score / len(query) > rival_score:
+            rival_score, rival_pose = far_score / len(query), far_pose
+        ambiguity = 0.0
+        if rival_pose is not None and rival_score > cfg.max_ambiguity * cfg.min_correlative_score:
+            rival = match(submap, query, rival_pose, config=self.matcher)
+            elsewhere = se2.distance(rival.pose, result.pose) > cfg.ambiguity_distance or \
+                se2.angle_difference(rival.pose, result.pose) > math.radians(10)
+            if rival.success and elsewhere:
+                ambiguity = rival.score / result.score if result.score > 0 else 1.0
+        if ambiguity > cfg.max_ambiguity:
             self.rejected += 1
             return None
         self.verified += 1
@@ -206,13 +229,15 @@ class LoopCloser:
     matcher_resolution = 0.1
 
 
-def _second_peak(scores: np.ndarray, pose: np.ndarray, best: np.ndarray, resolution: float, distance: float,
-                 count: int) -> float:
-    """The best score (per point) of ``scores`` (the translation grid around ``pose``)
-    farther than ``distance`` from ``best``."""
+def _far_peak(scores: np.ndarray, centre, best: np.ndarray, resolution: float, distance: float):
+    """(score, pose) of the best cell of a translation grid ``scores`` (around the search
+    ``centre``) farther than ``distance`` from ``best``; (−1, None) if none is."""
     half = scores.shape[0] // 2
-    a = np.arange(scores.shape[0]) - half
-    x = pose[0] + a * resolution - best[0]
-    y = pose[1] + a * resolution - best[1]
-    far = np.hypot(x[:, None], y[None, :]) > distance
-    return float(scores[far].max()) / count if far.any() else 0.0
+    steps = (np.arange(scores.shape[0]) - half) * resolution
+    x, y = centre[0] + steps, centre[1] + steps
+    far = np.hypot(x[:, None] - best[0], y[None, :] - best[1]) > distance
+    if not far.any():
+        return -1.0, None
+    masked = np.where(far, scores, -np.inf)
+    a, b = np.unravel_index(int(np.argmax(masked)), scores.shape)
+    return float(masked[a, b]), np.array([x[a], y[b], best[2]])

@@ -105,7 +105,7 @@ class Prior:
     def __post_init__(self):
         self.pose = np.asarray(self.pose, dtype=float)
         self.covariance = np.asarray(self.covariance, dtype=float)
-        self.information = np.linalg.inv(self.covariance)
+        self.information = inverse3(self.covariance)
 
     @classmethod
     def diagonal(cls, pose, stddev_xy: float, stddev_yaw: float) -> "Prior":
@@ -135,6 +135,19 @@ class MatchResult:
     scale: float = 1.0
     correction: float = 0.0       # Mahalanobis² of the move from the prior (0 without one)
     converged_pose: Optional[np.ndarray] = None   # where it converged, when not trusted
+
+
+def inverse3(m: np.ndarray) -> np.ndarray:
+    """Inverse of a 3×3 matrix by cofactors: for the small matrices of every match, much
+    cheaper than a LAPACK call (which may also wake BLAS threads on a busy machine)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    co = np.array([[e * i - f * h, c * h - b * i, b * f - c * e],
+                   [f * g - d * i, a * i - c * g, c * d - a * f],
+                   [d * h - e * g, b * g - a * h, a * e - b * d]])
+    det = a * co[0, 0] + b * co[1, 0] + c * co[2, 0]
+    if det == 0.0 or not math.isfinite(det):
+        raise np.linalg.LinAlgError("singular 3x3 matrix")
+    return co / det
 
 
 def rms_range(points: np.ndarray) -> float:
@@ -385,7 +398,7 @@ def _covariance(ev: Evaluation, target: NDTTarget, prior: Optional[Prior], scale
         information = information + prior.information
     else:
         information = information + np.diag([1e-4, 1e-4, 1e-4])   # an uninformative 100 m / 100 rad prior
-    covariance = np.linalg.inv(information)
+    covariance = inverse3(information)
     covariance = 0.5 * (covariance + covariance.T)
     sx, sy = config.covariance_floor
     covariance += np.diag([sx * sx, sx * sx, sy * sy])

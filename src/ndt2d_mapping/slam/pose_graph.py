@@ -123,12 +123,8 @@ class PoseGraph:
         return self._poses
 
     def _read_estimate(self) -> None:
-        estimate = self._isam.calculateEstimate()
-        poses = np.empty((self._count, 3))
-        for key in range(self._count):
-            p = estimate.atPose2(key)
-            poses[key] = (p.x(), p.y(), p.theta())
-        self._poses = poses
+        # Keys are 0 … K−1, and extractPose2 returns the poses in key order.
+        self._poses = np.asarray(gtsam.utilities.extractPose2(self._isam.calculateEstimate()), dtype=float).reshape(-1, 3)
 
     def remove(self, edge: Edge) -> None:
         """Take an edge (a loop closure found inconsistent) out of the graph."""
