@@ -17,7 +17,6 @@ from visualization_msgs.msg import MarkerArray
 
 from ndt2d_mapping.experiments import run_mapping, score_world
 from ndt2d_mapping.mapfile import load_map
-from ndt2d_mapping.session import MappingSession
 from ndt2d_mapping.sim.robot_description import process_xacro, read_drive_geometry
 from ndt2d_mapping.sim.worlds import resolve_world
 
@@ -82,12 +81,11 @@ class MappingIntegration(unittest.TestCase):
         self.assertTrue(os.path.isfile(response.message))
         loaded = load_map(response.message)
         self.assertGreater(len(loaded.grid), 100)
-        session = MappingSession(loaded.config, loaded.frame_id, loaded)
         world, _ = resolve_world(rospy.get_param("~world"))
         height = read_drive_geometry(process_xacro()).laser_offset[2]
         with self.lock:
             path = np.array(self.true_path)
-        ros = score_world(session, world, path, height)
+        ros = score_world(loaded.grid, loaded.config, world, path, height)
         rospy.loginfo("ROS pipeline scores: {}".format(ros.as_dict()))
         self.assertGreaterEqual(ros.precision_10cm, rospy.get_param("~min_precision_10cm"))
         self.assertLessEqual(ros.p95_distance, rospy.get_param("~max_p95_distance"))

@@ -51,7 +51,10 @@ def room_log(path, bad_line=None, gz=False) -> str:
 
 
 def run(argv, capsys):
-    code = build_map.main([str(a) for a in argv])
+    argv = [str(a) for a in argv]
+    if "--preset" not in argv:     # these tests check the poses are used as given
+        argv += ["--preset", "known_poses"]
+    code = build_map.main(argv)
     captured = capsys.readouterr()
     return code, captured.out, captured.err
 
@@ -80,7 +83,7 @@ def test_build_map_from_a_carmen_log(tmp_path, capsys):
         assert os.path.getsize(str(tmp_path / "out" / name)) > 0
     assert "read {} scans".format(SCANS) in out and "NEFF x{}".format(SCANS) in out
     loaded, cells = map_cells(output)
-    assert loaded.config.preset == "default"
+    assert loaded.config.preset == "known_poses"
     assert loaded.statistics["scans_used"] == SCANS
     assert len(loaded.trajectory) > 10
     # The trajectory is the laser's path: on the 0.8 m circle.
@@ -132,14 +135,15 @@ def test_held_out_json(tmp_path, capsys):
     summary = json.loads(out)
     assert set(summary) == {"input", "preset", "scans_read", "seconds", "scans_per_second", "skipped_messages",
                             "stopped_by", "scans_without_pose", "files", "map", "held_out"}
-    assert summary["scans_read"] == SCANS and summary["preset"] == "default" and summary["stopped_by"] is None
+    assert summary["scans_read"] == SCANS and summary["preset"] == "known_poses" and summary["stopped_by"] is None
     assert summary["skipped_messages"] == {"NEFF": SCANS}
-    assert summary["map"]["scans_used"] == SCANS // 2                 # the even scans build the map
+    assert summary["map"]["scans_used"] == SCANS                      # the map holds every scan ...
     assert set(summary["files"]) == {"map", "occupancy_pgm", "occupancy_yaml"}       # (--no-png)
     assert summary["files"]["map"] == str(tmp_path / "m.yaml")
     held = summary["held_out"]
     assert set(held) == {"points", "inside_share", "mean_score"}
-    assert held["points"] == (SCANS // 2) * 181                       # every beam of the odd scans hits a wall
+    assert held["points"] == (SCANS // 2) * 181                       # ... the odd scans, every beam a wall hit,
+                                                                      # are scored against a map of the even ones
     assert held["inside_share"] > 0.97                                # noise free: (nearly) all inside
     assert 0.3 < held["mean_score"] <= 1.0
 

@@ -15,10 +15,11 @@ from ndt2d_mapping.carmen import (CarmenLog, CarmenOdom, CarmenScan, LaserGeomet
                                   format_param, open_log, read_carmen, timestamps_usable, write_carmen)
 from ndt2d_mapping.commands import build_map, corrupt_odometry
 from ndt2d_mapping.errors import LogFormatError
+from ndt2d_mapping.mapfile import load_map
 from ndt2d_mapping.odometry_noise import BAD, MODERATE, corrupt_log, corrupt_poses
 from ndt2d_mapping.trajectory import absolute_trajectory_error, evaluate, read_tum
 
-from test_build_map import MOUNT, SCANS, laser_poses, room_log
+from test_build_map import HALF, MOUNT, SCANS, laser_poses, room_log
 from test_carmen import flaser_line, odom_line, param_line, write_log
 
 RAW = LaserGeometry(range_max=math.inf)   # read ranges exactly as logged
@@ -131,7 +132,10 @@ def test_corrupt_log_keeps_scans_and_clock_and_makes_the_poses_drifting_odometry
 
 
 def run_build(argv, capsys):
-    code = build_map.main([str(a) for a in argv])
+    argv = [str(a) for a in argv]
+    if "--preset" not in argv:     # these tests check the poses are used as given
+        argv += ["--preset", "known_poses"]
+    code = build_map.main(argv)
     captured = capsys.readouterr()
     return code, captured.out, captured.err
 
@@ -251,7 +255,7 @@ def test_build_map_trajectory_is_every_mapped_scan_at_its_stamp(tmp_path, capsys
                                 "--trajectory", tmp_path / "h.tum"], capsys)
     assert code == 0, err
     assert json.loads(out)["files"]["trajectory"] == str(tmp_path / "h.tum")
-    assert np.array_equal(read_tum(str(tmp_path / "h.tum")).stamps, t.stamps[::2])
+    assert np.array_equal(read_tum(str(tmp_path / "h.tum")).stamps, t.stamps)
 
 
 def test_build_map_trajectory_from_a_bag_with_per_ray_poses(tmp_path, capsys):
@@ -267,3 +271,27 @@ def test_build_map_trajectory_from_a_bag_with_per_ray_poses(tmp_path, capsys):
     from_log, from_bag = read_tum(str(tmp_path / "log.tum")), read_tum(str(tmp_path / "bag.tum"))
     assert np.allclose(from_bag.stamps, from_log.stamps, atol=1e-6, rtol=0)
     assert np.abs(from_bag.poses - from_log.poses).max() < 1e-5
+
+
+def test_build_map_with_the_default_preset_corrects_the_drifting_odometry(tmp_path, capsys):
+    """SLAM (the default preset) on the raw log: its trajectory is far closer to the truth
+    than the odometry it was given, and its map holds the room's walls."""
+    corrected = room_log(tmp_path / "room.log")
+    raw, truth = str(tmp_path / "raw.log"), str(tmp_path / "truth.tum")
+    corrupt_log(corrected, raw, truth, BAD, seed=1)
+    for preset in ("known_poses", "default"):
+        code, out, err = run_build([raw, "-o", tmp_path / preset / "m.yaml", "--no-png", "--preset", preset,
+                                    "--trajectory", tmp_path / (preset + ".tum")], capsys)
+        assert code == 0, err
+    reference = read_tum(truth)
+    odometry = evaluate(reference, read_tum(str(tmp_path / "known_poses.tum")), align=False)
+    slam = evaluate(reference, read_tum(str(tmp_path / "default.tum")), align=False)
+    assert slam.association.matched == SCANS
+    assert odometry.absolute.max > 0.05                       # the bad odometry drifts ...
+    assert slam.absolute.max < 0.02 and slam.absolute.rmse < odometry.absolute.rmse / 5   # ... SLAM does not
+    loaded = load_map(str(tmp_path / "default" / "m.yaml"))
+    cells = loaded.grid.parameters()
+    # The square room's walls at |x| or |y| = HALF: the cell means on them (but those of the
+    # four corner cells, which hold two walls).
+    on_wall = np.minimum(np.abs(np.abs(cells.mean[:, 0]) - HALF), np.abs(np.abs(cells.mean[:, 1]) - HALF))
+    assert len(cells) > 20 and np.sum(on_wall > 0.01) <= 4

@@ -42,11 +42,14 @@ DOCUMENTED = {
                                pose_source="odom", gating="no_rotation", ellipse_sigma=3.0, cell_size=0.5),
     "thesis_stationary": dict(line_fit="least_squares", cell_update="window", window_size=5, min_points=10,
                               pose_source="odom", gating="stationary_only", ellipse_sigma=3.0, cell_size=0.5),
-    "default": dict(line_fit="pca", cell_update="exact", pose_source="tf", gating="none", cell_size=0.5),
+    "known_poses": dict(line_fit="pca", cell_update="exact", pose_source="tf", gating="none", cell_size=0.5,
+                        scan_matching=False, loop_closure=False),
+    "default": dict(line_fit="pca", cell_update="exact", pose_source="tf", gating="none", cell_size=0.5,
+                    scan_matching=True, loop_closure=True),
 }
 
 
-def test_the_four_presets_exist():
+def test_the_presets_exist():
     files = sorted(glob.glob(os.path.join(PACKAGE, "config", "presets", "*.yaml")))
     names = {os.path.splitext(os.path.basename(f))[0] for f in files}
     assert names == set(DOCUMENTED)

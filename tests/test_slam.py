@@ -59,7 +59,7 @@ class DeadReckoning(SlamEstimator):
     """The estimator with a front end that never matches: odometry between keyframes,
     so that only the loop closures can correct anything."""
 
-    def _estimate(self, points, odom, prediction, prior):
+    def _estimate(self, points, odom, prediction, prior, always=False):
         return ScanEstimate(prediction, FAILED)
 
 

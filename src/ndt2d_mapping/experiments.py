@@ -13,10 +13,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from . import se2
 from .mapping import MappingConfig, compose, load_preset, ray_poses
 from .metrics import GroundTruthScores, score_against_truth, visible_surface_samples
 from .poses import PoseHistory
@@ -29,7 +30,10 @@ from .sim.robot_description import process_xacro, read_drive_geometry
 from .sim.simulation import Simulation
 from .sim.worlds import resolve_world
 
-PRESETS = ("thesis_unconstrained", "thesis_constrained", "thesis_stationary", "default")
+PRESETS = ("thesis_unconstrained", "thesis_constrained", "thesis_stationary", "known_poses", "default")
+# Odometry of a run: world (the true pose, as the thesis's Gazebo) or a level of
+# sim.config.ODOMETRY_LEVELS (the wheel encoders with that noise).
+ODOMETRY = ("world", "ideal", "low", "realistic", "bad")
 WORLDS = ("obstacles", "rooms", "willow_garage")
 CONTROL_RATE = 20.0   # Hz, as drive_route
 
@@ -52,20 +56,34 @@ class RunResult:
     true_path: np.ndarray             # (P, 3) ground-truth poses along the route
     wall_time: float                  # s the run took
     stats: Dict[str, object] = field(default_factory=dict)
+    odometry: str = "world"
+    ate: float = math.nan             # m, RMS error of the estimated laser poses (world frame, no alignment)
+    ate_max: float = math.nan
+    loops_closed: int = 0
 
     @property
     def real_time_factor(self) -> float:
         return self.route_time / self.wall_time if self.wall_time else math.nan
 
 
+def odometry_config(odometry: str, seed: int = 0, base: Optional[SimulatorConfig] = None) -> SimulatorConfig:
+    """The simulator configuration for an :data:`ODOMETRY` choice."""
+    if odometry not in ODOMETRY:
+        raise ValueError("odometry must be one of {}, got {!r}".format(", ".join(ODOMETRY), odometry))
+    base = base or SimulatorConfig()
+    if odometry == "world":
+        return replace(base, odometry_source="world", seed=seed)
+    return replace(base, odometry_source="encoders", odometry_level=odometry, seed=seed)
+
+
 def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 0, stop_and_scan: Optional[bool] = None,
                 sim_config: Optional[SimulatorConfig] = None, route_config: Optional[RouteConfig] = None,
                 max_sim_time: float = 3600.0, max_waypoints: Optional[int] = None,
-                progress: Optional[Callable[[float], None]] = None) -> RunResult:
+                progress: Optional[Callable[[float], None]] = None, odometry: str = "world") -> RunResult:
     """Drive ``route`` (default: the world's) through ``world`` and map it with ``preset``
     (a name, a path or a MappingConfig).  ``sim_config`` defaults to the simulator's
-    defaults with ``odometry_source: world`` (the thesis's Gazebo diff drive reported the
-    true pose) and ``seed``."""
+    defaults with the ``odometry`` choice (default world: the true pose, as the thesis's
+    Gazebo diff drive reported it) and ``seed``."""
     started = time.perf_counter()
     config: MappingConfig = preset if isinstance(preset, MappingConfig) else load_preset(preset)
     name = config.preset
@@ -74,7 +92,7 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
     _, waypoints = load_route(route or world)
     if max_waypoints is not None:
         waypoints = waypoints[:max_waypoints]
-    sim_config = sim_config or replace(SimulatorConfig(), odometry_source="world", seed=seed)
+    sim_config = sim_config or odometry_config(odometry, seed)
     sim_config = replace(sim_config, real_time_factor=0.0)
     urdf = process_xacro()
     geometry = read_drive_geometry(urdf)
@@ -82,6 +100,7 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
     follower = RouteFollower(waypoints, replace(route_config or RouteConfig(), stop_and_scan=stop_and_scan))
     session = MappingSession(config, "odom")
     history = PoseHistory(max_age=5.0)
+    truth_history = PoseHistory(max_age=1e9, capacity=1 << 16)   # the true laser pose, for the ATE
     true_path: List[tuple] = []
     with Simulation(world_obj, urdf, sim_config, spawn=spawn, geometry=geometry) as sim:
         control_every = max(1, int(round(sim_config.physics_rate / CONTROL_RATE)))
@@ -101,6 +120,7 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
                 if sim.time > 1.0:   # as drive_route: a moment for the mapper to start, then follow the truth
                     sim.set_command(*follower.command(sim.time, truth))
                 true_path.append(truth)
+                truth_history.append(sim.time, tuple(compose(np.asarray(truth, dtype=float), laser_offset)))
                 if progress is not None and step % (control_every * 20) == 0:
                     progress(min(1.0, follower.index / max(1, len(follower.targets))))
             if out.scan is not None:
@@ -116,9 +136,26 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
                     break
         route_time = finish_time if finish_time is not None else sim.time
     path = np.array(true_path).reshape(-1, 3)
-    scores = score_world(session, world_obj, path, geometry.laser_offset[2])
-    return RunResult(world, name, stop_and_scan, route_time, finish_time is not None, scores, session, path,
-                     time.perf_counter() - started, session.statistics())
+    scores = score_world(session.grid, config, world_obj, path, geometry.laser_offset[2])
+    result = RunResult(world, name, stop_and_scan, route_time, finish_time is not None, scores, session, path,
+                       time.perf_counter() - started, session.statistics(),
+                       odometry="world" if sim_config.odometry_source == "world" else sim_config.odometry_level or "custom")
+    result.ate, result.ate_max = trajectory_error(session, truth_history)
+    if session.slam:
+        result.loops_closed = session.mapper.estimator.stats.loops_closed
+    return result
+
+
+def trajectory_error(session: MappingSession, truth: PoseHistory) -> Tuple[float, float]:
+    """(RMS, max) distance [m] between the estimated laser pose of every scan and the true
+    one at its stamp, in the world frame (no alignment: the map frame starts at the spawn
+    pose, which is the world's)."""
+    stamps, poses = session.mapper.trajectory()
+    inside = (stamps >= truth.times[0]) & (stamps <= truth.times[-1]) if len(truth) else np.zeros(0, dtype=bool)
+    if not inside.any():
+        return math.nan, math.nan
+    error = se2.distance(poses[inside], truth.interpolate(stamps[inside]))
+    return float(np.sqrt(np.mean(error ** 2))), float(error.max())
 
 
 def _integrate(session, config: MappingConfig, scan_data, history: PoseHistory, latest, laser_offset) -> None:
@@ -137,15 +174,14 @@ def _integrate(session, config: MappingConfig, scan_data, history: PoseHistory, 
     session.record_pose(poses if np.ndim(poses) == 1 else poses[-1])
 
 
-def score_world(session: MappingSession, world, true_path: np.ndarray, laser_height: float,
+def score_world(grid, config: MappingConfig, world, true_path: np.ndarray, laser_height: float,
                 pose_spacing: float = 0.5) -> GroundTruthScores:
-    """Score a session's map against ``world``: coverage from ray casts at the true
-    poses every ``pose_spacing`` m of the path."""
+    """Score a map (its NDT ``grid``, built with ``config``) against ``world``: coverage
+    from ray casts at the true poses every ``pose_spacing`` m of the path."""
     footprint = world.footprint(laser_height)
     poses = subsample_path(true_path, pose_spacing) if len(true_path) else np.zeros((0, 3))
     with RayCaster(world) as caster:
         hits = caster.cast(poses[:, :2], laser_height) if len(poses) else np.zeros((0, 2))
     visible = visible_surface_samples(hits)
-    cells = session.grid.parameters()
-    return score_against_truth(cells, session.config.ndt.cell_size, footprint, visible, session.grid.nbytes(),
-                               session.config.ellipse_sigma)
+    cells = grid.parameters()
+    return score_against_truth(cells, config.ndt.cell_size, footprint, visible, grid.nbytes(), config.ellipse_sigma)

@@ -100,7 +100,6 @@ def evaluate_trajectories(truth_path: str, estimate_path: str, max_diff: float, 
 def evaluate_against_world(map_path: str, world: str, height: float = None) -> Dict[str, float]:
     from ..experiments import score_world
     from ..mapfile import load_map
-    from ..session import MappingSession
     from ..sim.robot_description import process_xacro, read_drive_geometry
     from ..sim.worlds import resolve_world
 
@@ -111,8 +110,7 @@ def evaluate_against_world(map_path: str, world: str, height: float = None) -> D
     if not len(loaded.trajectory):
         raise MapFileError("{}: the map has no trajectory, so the visible surface (coverage) is unknown; maps saved "
                            "by this version carry one".format(map_path))
-    session = MappingSession(loaded.config, loaded.frame_id, loaded)
-    return score_world(session, world_obj, loaded.trajectory, height).as_dict()
+    return score_world(loaded.grid, loaded.config, world_obj, loaded.trajectory, height).as_dict()
 
 
 def main(argv=None) -> int:

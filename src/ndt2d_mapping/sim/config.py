@@ -46,12 +46,32 @@ class OdometryNoise:
 
     ``wheel_slip_stddev``: random error of each wheel's travel, m per √m travelled
     (a random walk: after s metres the error's std dev is wheel_slip_stddev·√s).
-    ``yaw_drift``: systematic heading error, rad per metre travelled (as from wheels of
-    slightly different diameters; positive = counter-clockwise).
+    ``yaw_drift``: systematic heading error, rad per metre travelled (positive =
+    counter-clockwise).
+    ``scale_error``: the wheel radius the odometry assumes, relative to the true one,
+    minus 1 (both wheels): +0.015 reports 1.5 % more distance than driven.
+    ``radius_mismatch``: the right wheel's assumed radius relative to the left's, minus 1:
+    a systematic turn of radius_mismatch / wheel separation rad per metre (0.005 with
+    the 0.34 m axle: 0.84°/m counter-clockwise).
     """
 
     wheel_slip_stddev: float = 0.002
     yaw_drift: float = 0.0005
+    scale_error: float = 0.0
+    radius_mismatch: float = 0.0
+
+
+# The odometry levels of `odometry_level` (sim.launch odometry_noise:=...).  realistic is
+# what wheel odometry on a real floor does: about 2 % distance error (1.5 % systematic
+# from the wheel radius, plus 3 mm/√m of random slip per wheel) and a systematic yaw
+# drift of about 0.8°/m from a 0.5 % difference between the wheels; bad is about three
+# times that (5 %, 2.5°/m, 1 cm/√m).
+ODOMETRY_LEVELS = {
+    "ideal": OdometryNoise(0.0, 0.0, 0.0, 0.0),
+    "low": OdometryNoise(0.002, 0.0005, 0.0, 0.0),
+    "realistic": OdometryNoise(0.003, 0.0, 0.015, 0.005),
+    "bad": OdometryNoise(0.01, 0.0, 0.05, 0.015),
+}
 
 
 @dataclass(frozen=True)
@@ -69,11 +89,14 @@ class SimulatorConfig:
     laser: LaserConfig = field(default_factory=LaserConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     odometry_noise: OdometryNoise = field(default_factory=OdometryNoise)
+    odometry_level: str = ""                  # ideal | low | realistic | bad; empty: odometry_noise as given
 
     @property
     def effective_noise(self) -> OdometryNoise:
         perfect = self.ideal_odometry or self.odometry_source == "world"
-        return OdometryNoise(0.0, 0.0) if perfect else self.odometry_noise
+        if perfect:
+            return ODOMETRY_LEVELS["ideal"]
+        return ODOMETRY_LEVELS[self.odometry_level] if self.odometry_level else self.odometry_noise
 
 
 def _check(name: str, value: Any, kind: type, minimum: float = None, exclusive: bool = False,
@@ -131,7 +154,8 @@ _LASER_LIMITS = {
 _DRIVE_LIMITS = {name: (0.0, True, None) for name in (
     "max_linear_speed", "max_angular_speed", "max_linear_acceleration", "max_angular_acceleration",
     "wheel_torque", "cmd_timeout")}
-_NOISE_LIMITS = {"wheel_slip_stddev": (0.0, False, None), "yaw_drift": (None, False, None)}
+_NOISE_LIMITS = {"wheel_slip_stddev": (0.0, False, None), "yaw_drift": (None, False, None),
+                 "scale_error": (-0.5, False, 0.5), "radius_mismatch": (-0.5, False, 0.5)}
 _TOP_LIMITS = {"physics_rate": (0.0, True, 10000.0), "odom_rate": (0.0, True, None),
                "clock_rate": (0.0, True, None), "real_time_factor": (0.0, False, None),
                "map_wall_height": (0.0, True, None)}
@@ -157,6 +181,9 @@ def simulator_config_from_dict(values: Mapping[str, Any]) -> SimulatorConfig:
         config = replace(config, spawn=spawn)
     config = replace(config, **sections)
     laser = config.laser
+    if config.odometry_level not in ("",) + tuple(ODOMETRY_LEVELS):
+        raise ConfigError("parameter 'odometry_level' must be one of {} (or empty for odometry_noise/*), got {!r}".format(
+            ", ".join(ODOMETRY_LEVELS), config.odometry_level))
     if config.odometry_source not in ("encoders", "world"):
         raise ConfigError("parameter 'odometry_source' must be 'encoders' or 'world', got {!r}".format(
             config.odometry_source))

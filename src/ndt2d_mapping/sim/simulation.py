@@ -369,6 +369,11 @@ class Simulation(PyBulletClient):
         travel_right = (right - self._wheel_angles[1]) * g.wheel_radius
         self._wheel_angles = (left, right)
         noise = self._noise
+        if noise.scale_error or noise.radius_mismatch:
+            # The radii the odometry assumes: both off by scale_error, the right one's
+            # relative to the left's by radius_mismatch.
+            travel_left *= 1.0 + noise.scale_error - noise.radius_mismatch / 2.0
+            travel_right *= 1.0 + noise.scale_error + noise.radius_mismatch / 2.0
         if noise.wheel_slip_stddev > 0:
             slip_left, slip_right = self._rng.normal(0.0, noise.wheel_slip_stddev, 2)
             travel_left += slip_left * math.sqrt(abs(travel_left))
@@ -409,8 +414,9 @@ class Simulation(PyBulletClient):
         s = self._odom_travel
         slip_var = noise.wheel_slip_stddev ** 2 * s        # per wheel, m²
         cov = self._pose_covariance_template.copy()
-        cov[0, 0] = cov[1, 1] = max(slip_var / 2.0, 1e-9)
-        cov[5, 5] = max(2.0 * slip_var / self.geometry.wheel_separation ** 2 + (noise.yaw_drift * s) ** 2, 1e-9)
+        cov[0, 0] = cov[1, 1] = max(slip_var / 2.0 + (noise.scale_error * s) ** 2, 1e-9)
+        yaw_rate = noise.yaw_drift + noise.radius_mismatch / self.geometry.wheel_separation
+        cov[5, 5] = max(2.0 * slip_var / self.geometry.wheel_separation ** 2 + (yaw_rate * s) ** 2, 1e-9)
         return cov
 
     def _twist_covariance(self) -> np.ndarray:

@@ -84,6 +84,10 @@ class SlamConfig:
                           max_ambiguity=self.loop_max_ambiguity)
 
     def validate(self) -> "SlamConfig":
+        for name in ("degeneracy_ratio",):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1:
+                raise ConfigError("parameter {!r} must lie in [0, 1), got {!r}".format(name, value))
         positive = ("keyframe_distance", "keyframe_angle", "keyframe_resolution", "match_resolution",
                     "match_min_distance", "match_min_angle",
                     "prediction_stddev_xy", "prediction_stddev_yaw", "no_odometry_stddev_xy", "no_odometry_stddev_yaw",
@@ -217,7 +221,11 @@ class SlamEstimator:
             self._matched_odom = odom
         else:
             prediction, prior = self._predict(stamp, odom)
-            estimate = self._estimate(points, odom, prediction, prior)
+            anchor_pose = self.graph.poses[len(self.keyframes) - 1]
+            # A scan that will be a keyframe is always matched: its points become the map.
+            keyframe_due = se2.distance(anchor_pose, prediction) >= 0.8 * cfg.keyframe_distance or \
+                se2.angle_difference(anchor_pose, prediction) >= 0.8 * cfg.keyframe_angle
+            estimate = self._estimate(points, odom, prediction, prior, always=keyframe_due)
             if stamp > self._last_stamp:      # for the constant-velocity prediction (no odometry)
                 self._velocity = (se2.between(self._last_pose, estimate.pose), stamp - self._last_stamp)
             anchor = len(self.keyframes) - 1
@@ -250,11 +258,12 @@ class SlamEstimator:
         prediction = se2.compose(self._last_pose, delta)
         return prediction, Prior.diagonal(prediction, sxy, syaw)
 
-    def _estimate(self, points: np.ndarray, odom, prediction: np.ndarray, prior: Prior) -> ScanEstimate:
+    def _estimate(self, points: np.ndarray, odom, prediction: np.ndarray, prior: Prior,
+                  always: bool = False) -> ScanEstimate:
         cfg = self.config
         if not cfg.scan_matching:
             return ScanEstimate(prediction, UNMATCHED)
-        if odom is not None and self._matched_odom is not None and self._last_status != FAILED:
+        if odom is not None and self._matched_odom is not None and self._last_status != FAILED and not always:
             # Moved less than match_min_distance / match_min_angle since the last matched
             # scan (by odometry): the odometry carries the pose from there (as
             # slam_toolbox and gmapping process only scans after some travel).

@@ -72,6 +72,14 @@ class MatcherConfig:
     yaw_search_step: float = math.radians(5.0)   # heading steps of a rotation search [rad]
 
     def validate(self) -> "MatcherConfig":
+        for name, value in self.__dict__.items():
+            if name in ("cell_sizes", "covariance_floor"):
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError("parameter {!r} must be a finite number, got {!r}".format(name, value))
+        if not isinstance(self.cell_sizes, (list, tuple)):
+            raise ConfigError("parameter 'match_cell_sizes' must be a list of cell sizes [m], got {!r}".format(
+                self.cell_sizes))
         sizes = tuple(self.cell_sizes)
         if not sizes or any(not (isinstance(s, (int, float)) and s > 0 and math.isfinite(s)) for s in sizes):
             raise ConfigError("parameter 'match_cell_sizes' must be a list of positive cell sizes [m], got {!r}".format(
