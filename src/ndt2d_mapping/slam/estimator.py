@@ -362,7 +362,7 @@ class SlamEstimator:
         count = len(self.keyframes)
         window = range(max(0, count - self.config.local_map_keyframes), count)
         points = self.keyframes.points_in_map(self.graph.poses, window)
-        self.local_map = LocalMap(voxel_filter(points, self.config.match_resolution / 2), self.matcher)
+        self.local_map = LocalMap(voxel_filter(points, self.config.match_resolution), self.matcher)
 
     def map_points(self) -> np.ndarray:
         """(P, 2) every keyframe's points at its current pose, in the map frame."""

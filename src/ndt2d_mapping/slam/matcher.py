@@ -191,16 +191,30 @@ class LocalMap:
 
 
 class _Objective:
-    """The NDT score of one level plus the prior's quadratic term, in scaled coordinates
-    (x, y, L·θ)."""
+    """The NDT score of one level plus the prior's quadratic term.  The prior's weight
+    is set from the first evaluation (:meth:`start`), which needs the points per cell."""
 
-    def __init__(self, target: NDTTarget, points: np.ndarray, prior: Optional[Prior], scale: float,
-                 prior_weight: float):
-        self.target, self.points, self.prior, self.scale = target, points, prior, scale
-        self.prior_information = prior.information * prior_weight if prior is not None else None
+    def __init__(self, target: NDTTarget, points: np.ndarray, prior: Optional[Prior]):
+        self.target, self.points, self.prior = target, points, prior
+        self.prior_information = None
+
+    def start(self, pose) -> Tuple[Evaluation, float, np.ndarray, np.ndarray]:
+        """The first evaluation, which also weights the prior: E ≈ w·d2·(grids)·(points per
+        cell)·NLL of independent cells (see _covariance), so the prior's information is
+        weighted by the same factor and the result is the MAP estimate of the model that
+        gives the covariance."""
+        ev = self.target.evaluate(self.points, pose, 2, statistics=True)
+        if self.prior is not None:
+            t = self.target
+            self.prior_information = self.prior.information * (t.weight * t.d2 * t.grid_count *
+                                                                _points_per_cell(ev, t))
+        return self._with_prior(ev, pose, 2)
 
     def value(self, pose, derivatives: int) -> Tuple[Evaluation, float, Optional[np.ndarray], Optional[np.ndarray]]:
         ev = self.target.evaluate(self.points, pose, derivatives, statistics=derivatives > 1)
+        return self._with_prior(ev, pose, derivatives)
+
+    def _with_prior(self, ev: Evaluation, pose, derivatives: int):
         value, gradient, hessian = ev.score, ev.gradient, ev.hessian
         if self.prior_information is not None:
             d = np.asarray(pose, dtype=float) - self.prior.pose
@@ -301,6 +315,33 @@ def _rotation_search(target: NDTTarget, points: np.ndarray, pose: np.ndarray, sp
     return best.copy()
 
 
+def _newton(objective: "_Objective", pose: np.ndarray, ev, value, gradient, hessian, scale: float,
+            frozen: np.ndarray, config: MatcherConfig):
+    """Newton iterations from ``pose`` (with its evaluation) until a step is below the
+    tolerances, no step decreases the objective, or ``max_iterations``; ``frozen``
+    directions are not moved along.  Returns the pose, its evaluation and the number of
+    iterations."""
+    used = 0
+    for _ in range(config.max_iterations):
+        used += 1
+        found = None
+        # Newton's step; if the line search finds no decrease along it (an indefinite
+        # Hessian far from the minimum), the steepest descent direction.
+        for step in (_regularised_step(hessian, gradient, scale, frozen),
+                     _descent_step(gradient, scale, frozen, config)):
+            found = _line_search(objective, pose, value, gradient, _limit(step, config))
+            if found is not None:
+                break
+        if found is None:
+            break
+        moved, (ev, value, gradient, hessian) = found
+        pose = pose + moved
+        if math.hypot(moved[0], moved[1]) < config.translation_tolerance and \
+                abs(moved[2]) < config.rotation_tolerance:
+            break
+    return pose, ev, value, gradient, hessian, used
+
+
 def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prior] = None,
           config: Optional[MatcherConfig] = None, levels: Optional[Sequence[int]] = None,
           search_yaw: float = 0.0) -> MatchResult:
@@ -325,38 +366,29 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
     chosen = list(range(len(local_map.levels))) if levels is None else list(levels)
     if search_yaw > config.yaw_search_step / 2:
         pose = _rotation_search(local_map.levels[chosen[0]], points, pose, search_yaw, config.yaw_search_step)
-    for level in chosen:
+    for number, level in enumerate(chosen):
         target = local_map.levels[level]
-        # E ≈ w·d2·(grids)·(points per cell)·NLL of independent cells (see _covariance): the
-        # prior's information is weighted by the same factor, so the result is the MAP
-        # estimate under the same model that gives the covariance.
-        ev = target.evaluate(points, pose, 0)
-        objective = _Objective(target, points, prior, scale,
-                               target.weight * target.d2 * target.grid_count * _points_per_cell(ev, target))
-        ev, value, gradient, hessian = objective.value(pose, 2)
-        for _ in range(config.max_iterations):
-            iterations += 1
-            frozen = _degenerate_directions(ev.normal_information, ev.lever, config.degeneracy_ratio, scale) \
-                if ev.matched >= config.min_points else np.zeros((0, 3))
-            found = None
-            # Newton's step; if the line search finds no decrease along it (an indefinite
-            # Hessian far from the minimum), the steepest descent direction.
-            for step in (_regularised_step(hessian, gradient, scale, frozen),
-                         _descent_step(gradient, scale, frozen, config)):
-                found = _line_search(objective, pose, value, gradient, _limit(step, config))
-                if found is not None:
-                    break
-            if found is None:
-                break
-            moved, (ev, value, gradient, hessian) = found
-            pose = pose + moved
-            if math.hypot(moved[0], moved[1]) < config.translation_tolerance and \
-                    abs(moved[2]) < config.rotation_tolerance:
-                break
+        objective = _Objective(target, points, prior)
+        ev, value, gradient, hessian = objective.start(pose)
+        pose, ev, value, gradient, hessian, used = _newton(objective, pose, ev, value, gradient, hessian, scale,
+                                                           frozen, config)
+        iterations += used
+        if number == len(chosen) - 1 and ev.matched >= config.min_points:
+            # Degeneracy, judged where the match converged (at the start a direction that
+            # is still misaligned looks unconstrained): along a degenerate direction the
+            # start (the prediction) is kept - the correction's component along it is
+            # removed - and the rest converges again with that direction frozen.
+            frozen = _degenerate_directions(ev.normal_information, ev.lever, config.degeneracy_ratio, scale)
+            if len(frozen):
+                u = (pose - start) * np.array([1.0, 1.0, scale])
+                u -= frozen.T @ (frozen @ u)
+                pose = start + u * np.array([1.0, 1.0, 1.0 / scale])
+                ev, value, gradient, hessian = objective.value(pose, 2)
+                pose, ev, value, gradient, hessian, used = _newton(objective, pose, ev, value, gradient, hessian,
+                                                                   scale, frozen, config)
+                iterations += used
     pose[2] = math.remainder(pose[2], 2 * math.pi)
-    # The result at the finest level used.
-    target = local_map.levels[chosen[-1]]
-    ev = target.evaluate(points, pose, 2)
+    # The result at the finest level used: its last evaluation is at the final pose.
     n = len(points)
     overlap = ev.inliers / n
     score = -ev.score / (target.weight * n * target.grid_count)
