@@ -11,14 +11,17 @@ import numpy as np
 import pytest
 
 from ndt2d_mapping import se2
-from ndt2d_mapping.odometry_noise import (BAD, LEVELS, MODERATE, OdometryNoise, corrupt_motions, corrupt_poses,
+from ndt2d_mapping.odometry_noise import (BAD, LEVELS, MODERATE, OdometryDrift, corrupt_motions, corrupt_poses,
                                           integrate_motions, scan_clock_usable)
 
 SEEDS = 1000
 
 
 def test_the_levels_numbers():
-    assert set(LEVELS) == {"moderate", "bad"}
+    assert set(LEVELS) == {"none", "moderate", "bad"}
+    # none: the truth itself (a raw log with perfect odometry).
+    truth = np.column_stack([np.linspace(0, 5, 50), np.sin(np.linspace(0, 3, 50)), np.linspace(0, 2, 50)])
+    np.testing.assert_allclose(corrupt_poses(truth, LEVELS["none"], np.random.default_rng(0)), truth, atol=1e-9)
     # Moderate: wheel odometry on a good floor, ~1-2 % distance, ~0.5 deg/m.
     assert 0.01 <= MODERATE.distance_scale_error <= 0.02
     assert math.degrees(MODERATE.yaw_drift) == pytest.approx(0.5)
@@ -29,7 +32,7 @@ def test_the_levels_numbers():
     text = MODERATE.describe()
     assert "+1.5%" in text and "+0.50 deg/m" in text and "0.010 m per sqrt(m)" in text
     with pytest.raises(ValueError, match="translation_noise"):
-        OdometryNoise("x", 0.0, 0.0, -1.0, 0.0, 0.0)
+        OdometryDrift("x", 0.0, 0.0, -1.0, 0.0, 0.0)
     with pytest.raises(Exception):     # frozen: the numbers live in one place
         MODERATE.yaw_drift = 0.0
 

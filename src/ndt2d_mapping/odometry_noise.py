@@ -21,7 +21,7 @@ and the odometry pose is the composition of these steps from the true start.  So
   after L metres √L times that);
 - nothing at all when the robot stands still (d = 0, dθ = 0).
 
-Each level's numbers live in one frozen :class:`OdometryNoise` (:data:`LEVELS`).
+Each level's numbers live in one frozen :class:`OdometryDrift` (:data:`LEVELS`).
 """
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ from . import se2
 
 
 @dataclass(frozen=True)
-class OdometryNoise:
+class OdometryDrift:
     """One level of odometry error (see the module docstring for the model)."""
 
     name: str
@@ -49,12 +49,12 @@ class OdometryNoise:
         for key in ("translation_noise", "rotation_noise_per_rotation", "rotation_noise_per_distance"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value >= 0):
-                raise ValueError("OdometryNoise.{} must be a non-negative number, got {!r}".format(key, value))
+                raise ValueError("OdometryDrift.{} must be a non-negative number, got {!r}".format(key, value))
         for key in ("distance_scale_error", "yaw_drift"):
             if not math.isfinite(getattr(self, key)):
-                raise ValueError("OdometryNoise.{} must be finite".format(key))
+                raise ValueError("OdometryDrift.{} must be finite".format(key))
         if not self.distance_scale_error > -1:
-            raise ValueError("OdometryNoise.distance_scale_error must exceed -1 (a positive scale)")
+            raise ValueError("OdometryDrift.distance_scale_error must exceed -1 (a positive scale)")
 
     def describe(self) -> str:
         """The level's numbers in the units people quote them in."""
@@ -74,16 +74,18 @@ class OdometryNoise:
 # Wheel odometry on a good floor drifts by 1-2 % of the distance and about 0.5° per metre
 # (Borenstein & Feng's UMBmark figures for uncalibrated differential drives are of this
 # order); "bad" is several times that: a worn or slipping wheel, a carpet.
-MODERATE = OdometryNoise("moderate", distance_scale_error=0.015, yaw_drift=math.radians(0.5),
+MODERATE = OdometryDrift("moderate", distance_scale_error=0.015, yaw_drift=math.radians(0.5),
                          translation_noise=0.01, rotation_noise_per_rotation=math.radians(1.0),
                          rotation_noise_per_distance=math.radians(0.2))
-BAD = OdometryNoise("bad", distance_scale_error=0.05, yaw_drift=math.radians(2.0),
+BAD = OdometryDrift("bad", distance_scale_error=0.05, yaw_drift=math.radians(2.0),
                     translation_noise=0.03, rotation_noise_per_rotation=math.radians(3.0),
                     rotation_noise_per_distance=math.radians(0.6))
-LEVELS: Dict[str, OdometryNoise] = {MODERATE.name: MODERATE, BAD.name: BAD}
+# No error at all: the log rewritten as a raw one (its clock made usable) with perfect odometry.
+NONE = OdometryDrift("none", 0.0, 0.0, 0.0, 0.0, 0.0)
+LEVELS: Dict[str, OdometryDrift] = {NONE.name: NONE, MODERATE.name: MODERATE, BAD.name: BAD}
 
 
-def corrupt_motions(motions, noise: OdometryNoise, rng: np.random.Generator) -> np.ndarray:
+def corrupt_motions(motions, noise: OdometryDrift, rng: np.random.Generator) -> np.ndarray:
     """The odometry's version of true relative motions ``motions`` (…, 3) (dx, dy [m] in
     the robot's frame at the step's start, dθ [rad]).  Draws exactly
     ``motions.size`` standard normals from ``rng`` (in the order of ``motions``)."""
@@ -112,7 +114,7 @@ def integrate_motions(start, motions) -> np.ndarray:
     return np.stack(poses, -2)
 
 
-def corrupt_poses(true_poses, noise: OdometryNoise, rng: np.random.Generator) -> np.ndarray:
+def corrupt_poses(true_poses, noise: OdometryDrift, rng: np.random.Generator) -> np.ndarray:
     """Odometry (N, 3) along true robot poses (N, 3): it starts at the true first pose
     and integrates the corrupted true steps between consecutive poses."""
     true_poses = se2.as_pose(true_poses).reshape(-1, 3)
@@ -139,7 +141,7 @@ def scan_clock_usable(stamps, max_diff: float) -> bool:
 class CorruptionReport:
     """What :func:`corrupt_log` read and wrote."""
 
-    noise: OdometryNoise
+    noise: OdometryDrift
     seed: int
     scans: int = 0
     odometry_messages: int = 0
@@ -162,7 +164,7 @@ class CorruptionReport:
                 "final_heading_error_deg": math.degrees(self.final_heading_error), "lines_written": self.lines_written}
 
 
-def corrupt_log(corrected_path: str, raw_path: str, truth_path: str, noise: OdometryNoise, seed: int,
+def corrupt_log(corrected_path: str, raw_path: str, truth_path: str, noise: OdometryDrift, seed: int,
                 time_step: Optional[float] = None, max_diff: float = 0.01) -> CorruptionReport:
     """Turn a corrected CARMEN log into a raw one with drifting odometry, and write its
     ground truth.

@@ -1,8 +1,10 @@
-"""run_experiments: the thesis's experiments, scored - every world × every preset, the
-same route and seed, in-process (no ROS master), faster than real time.
+"""run_experiments: the thesis's experiments and SLAM, scored - every world × preset ×
+odometry, the same route and seed, in-process (no ROS master), faster than real time;
+and SLAM on recorded logs with drifting odometry.
 
-    run_experiments                                   # all, writes docs/experiments.md + figures
-    run_experiments --worlds obstacles --presets default thesis_unconstrained --no-write
+    run_experiments                                   # the simulated worlds: docs/experiments.md + figures
+    run_experiments --worlds rooms --presets default --odometry realistic --no-write
+    run_experiments --logs ../shared/datasets/*.log.gz  # the logs' section of docs/experiments.md
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import sys
 import time
 from typing import Dict, List
 
-from ..experiments import PRESETS, WORLDS, run_mapping
+from ..experiments import ODOMETRY, PRESETS, WORLDS, run_mapping
 
 DOC = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "..", "docs", "experiments.md"))
 COLUMNS = [
@@ -29,21 +31,25 @@ COLUMNS = [
     ("orientation_error_deg", "orient. [°]", "{:.2f}"),
     ("ghosts", "ghosts", "{:.1%}"),
     ("memory_ratio", "grid/map bytes", "{:.1f}×"),
+    ("ate", "ATE [m]", "{:.3f}"),
+    ("loops_closed", "loops", "{:d}"),
 ]
+THESIS_PRESETS = ("thesis_unconstrained", "thesis_constrained", "thesis_stationary")
+# The default set of runs: the thesis's presets with ideal odometry (as the thesis ran
+# them), known_poses and default (SLAM) at every level of wheel odometry.
+DEFAULT_RUNS = [(preset, "ideal") for preset in THESIS_PRESETS] + \
+    [(preset, odometry) for odometry in ("ideal", "realistic", "bad") for preset in ("known_poses", "default")]
+SIM_BEGIN, SIM_END = "<!-- simulated worlds: begin -->", "<!-- simulated worlds: end -->"
+LOGS_BEGIN, LOGS_END = "<!-- recorded logs: begin -->", "<!-- recorded logs: end -->"
 
 
 def _run(job) -> Dict[str, object]:
     world, preset, seed, odometry, figures = job
-    from dataclasses import replace
-
-    from ..sim.config import SimulatorConfig
-
-    sim_config = replace(SimulatorConfig(), seed=seed, odometry_source=odometry)
-    result = run_mapping(world, preset, seed=seed, sim_config=sim_config)
+    result = run_mapping(world, preset, seed=seed, odometry=odometry)
     row = dict(result.scores.as_dict())
-    row.update(world=world, preset=preset, route_time=result.route_time, finished=result.finished,
+    row.update(world=world, preset=preset, odometry=odometry, route_time=result.route_time, finished=result.finished,
                stop_and_scan=result.stop_and_scan, wall_time=result.wall_time,
-               real_time_factor=result.real_time_factor)
+               real_time_factor=result.real_time_factor, ate=result.ate, loops_closed=result.loops_closed)
     if figures:
         cells = result.session.grid.parameters()
         row["_panel"] = (cells, result.session.path[:, :2] if len(result.session.path) else None)
@@ -57,12 +63,12 @@ def fmt(value, spec: str) -> str:
 
 
 def markdown_table(rows: List[Dict[str, object]]) -> str:
-    head = "| world | preset | motion | " + " | ".join(label for _, label, _ in COLUMNS) + " |"
-    rule = "|" + "---|" * (3 + len(COLUMNS))
+    head = "| world | preset | odometry | motion | " + " | ".join(label for _, label, _ in COLUMNS) + " |"
+    rule = "|" + "---|" * (4 + len(COLUMNS))
     lines = [head, rule]
     for row in rows:
         motion = "stop and scan" if row["stop_and_scan"] else "continuous"
-        lines.append("| {} | {} | {} | ".format(row["world"], row["preset"], motion)
+        lines.append("| {} | {} | {} | {} | ".format(row["world"], row["preset"], row["odometry"], motion)
                      + " | ".join(fmt(row.get(key), spec) for key, _, spec in COLUMNS) + " |")
     return "\n".join(lines)
 
@@ -70,9 +76,10 @@ def markdown_table(rows: List[Dict[str, object]]) -> str:
 def findings(rows: List[Dict[str, object]]) -> List[str]:
     """The thesis's findings and the default's claim, checked against the numbers."""
     out = []
-    by = {(r["world"], r["preset"]): r for r in rows}
+    by = {(r["world"], r["preset"], r["odometry"]): r for r in rows}
     for world in sorted({r["world"] for r in rows}):
-        u, c, s, d = (by.get((world, p)) for p in PRESETS)
+        u, c, s = (by.get((world, p, "ideal")) for p in THESIS_PRESETS)
+        d = by.get((world, "known_poses", "ideal"))
         if u and c:
             doubled = u["ghosts"] > c["ghosts"] and u["precision_10cm"] < c["precision_10cm"]
             out.append("- **{}**: unconstrained vs constrained - ghosts {} vs {}, within 10 cm {} vs {}: {}".format(
@@ -94,15 +101,23 @@ def findings(rows: List[Dict[str, object]]) -> List[str]:
             tolerance = 0.01
             keys = ("precision_10cm", "coverage")
             matches = all(d[k] >= s[k] - tolerance for k in keys) and d["ghosts"] <= s["ghosts"] + tolerance
-            out.append("  - default (driving continuously) vs stationary: within 10 cm {} vs {}, coverage {} vs {}, "
+            out.append("  - known_poses (driving continuously) vs stationary: within 10 cm {} vs {}, coverage {} vs {}, "
                        "ghosts {} vs {}, time {} s vs {} s: {}".format(
                            fmt(d["precision_10cm"], "{:.1%}"), fmt(s["precision_10cm"], "{:.1%}"),
                            fmt(d["coverage"], "{:.1%}"), fmt(s["coverage"], "{:.1%}"), fmt(d["ghosts"], "{:.1%}"),
                            fmt(s["ghosts"], "{:.1%}"), fmt(d["route_time"], "{:.0f}"), fmt(s["route_time"], "{:.0f}"),
                            "matches or beats it (tolerance 1 point)" if matches else "does NOT match it"))
             if d["precision_5cm"] < s["precision_5cm"] - tolerance:
-                out.append("    (within 5 cm the default is lower: {} vs {}; see the note on corner cells)".format(
+                out.append("    (within 5 cm known_poses is lower: {} vs {}; see the note on corner cells)".format(
                     fmt(d["precision_5cm"], "{:.1%}"), fmt(s["precision_5cm"], "{:.1%}")))
+        for odometry in ("ideal", "realistic", "bad"):
+            k, slam = by.get((world, "known_poses", odometry)), by.get((world, "default", odometry))
+            if k and slam:
+                out.append("  - {} odometry: known_poses (the odometry trusted) within 10 cm {}, ghosts {}, ATE {} m; "
+                           "default (SLAM) within 10 cm {}, ghosts {}, ATE {} m, {} loop closures".format(
+                               odometry, fmt(k["precision_10cm"], "{:.1%}"), fmt(k["ghosts"], "{:.1%}"),
+                               fmt(k["ate"], "{:.3f}"), fmt(slam["precision_10cm"], "{:.1%}"),
+                               fmt(slam["ghosts"], "{:.1%}"), fmt(slam["ate"], "{:.3f}"), slam["loops_closed"]))
     return out
 
 
@@ -110,25 +125,38 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="run_experiments", description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     p.add_argument("--worlds", nargs="+", default=list(WORLDS), choices=WORLDS)
-    p.add_argument("--presets", nargs="+", default=list(PRESETS), choices=PRESETS)
+    p.add_argument("--presets", nargs="+", choices=PRESETS,
+                   help="presets to run (default: the thesis's with ideal odometry, known_poses and default at "
+                        "ideal, realistic and bad odometry)")
+    p.add_argument("--odometry", nargs="+", choices=ODOMETRY + ("encoders",),
+                   help="odometry of the runs: world (the true pose, as the thesis's Gazebo), ideal (the wheel "
+                        "encoders without noise), low, realistic, bad (the simulator's levels); encoders = realistic "
+                        "(default: see --presets)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--odometry", choices=("world", "encoders"), default="world",
-                   help="world: the true pose, as the thesis's Gazebo odometry (default); encoders: the wheel "
-                        "encoders with the simulator's default noise")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="runs in parallel (default: %(default)s)")
     p.add_argument("--output", default=DOC, help="markdown file to write (default: docs/experiments.md)")
     p.add_argument("--no-write", action="store_true", help="print the table only")
     p.add_argument("--json", help="also write the rows as JSON to this file")
+    p.add_argument("--logs", nargs="+", metavar="CORRECTED_LOG",
+                   help="instead: SLAM on these corrected CARMEN logs, made raw at odometry none, moderate and bad "
+                        "(corrupt_odometry, seed 1), with known_poses and default")
     args = p.parse_args(argv)
-    jobs = [(w, preset, args.seed, args.odometry, not args.no_write) for w in args.worlds for preset in args.presets]
     started = time.perf_counter()
+    if args.logs:
+        return run_logs(args, started)
+    if args.presets is None and args.odometry is None:
+        runs = list(DEFAULT_RUNS)
+    else:
+        odometry = ["realistic" if o == "encoders" else o for o in (args.odometry or ["ideal"])]
+        runs = [(preset, o) for o in odometry for preset in (args.presets or PRESETS)]
+    jobs = [(w, preset, args.seed, odometry, not args.no_write) for w in args.worlds for preset, odometry in runs]
     rows = []
     print("running {} experiments ({} at a time)...".format(len(jobs), args.jobs), file=sys.stderr)
     with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
         for done, row in enumerate(pool.imap(_run, jobs), 1):
             rows.append(row)
-            print("  [{}/{}] {:<14} {:<21} {:>5.0f} s of driving in {:>5.1f} s ({:.0f}x real time)".format(
-                done, len(jobs), row["world"], row["preset"], row["route_time"], row["wall_time"],
+            print("  [{}/{}] {:<14} {:<21} {:<9} {:>5.0f} s of driving in {:>5.1f} s ({:.0f}x real time)".format(
+                done, len(jobs), row["world"], row["preset"], row["odometry"], row["route_time"], row["wall_time"],
                 row["real_time_factor"]), file=sys.stderr)
     table = markdown_table(rows)
     notes = findings(rows)
@@ -143,58 +171,65 @@ def main(argv=None) -> int:
     return 0
 
 
-def write_document(args, rows, table, notes) -> None:
-    from ..mapfile import atomic_write
-    from ..sim.robot_description import process_xacro, read_drive_geometry
-    from ..sim.worlds import resolve_world
-    from ..viz import save_comparison_png
+def run_logs(args, started: float) -> int:
+    """The recorded logs' experiments, one run at a time (so that scans/s is not shared)."""
+    from ..log_experiments import LOG_LEVELS, LOG_PRESETS, markdown_table as log_table, run_log
 
-    folder = os.path.dirname(os.path.abspath(args.output))
-    figures = os.path.join(folder, "figures")
-    os.makedirs(figures, exist_ok=True)
-    height = read_drive_geometry(process_xacro()).laser_offset[2]
-    images = []
-    for world in args.worlds:
-        panels = [("{}{}".format(r["preset"], " (stop and scan)" if r["stop_and_scan"] else ""), *r["_panel"])
-                  for r in rows if r["world"] == world and "_panel" in r]
-        if panels:
-            name = "experiments_{}.png".format(world)
-            footprint = resolve_world(world)[0].footprint(height)
-            save_comparison_png(os.path.join(figures, name), panels, footprint,
-                                "{}: the same route, seed {}, true surfaces in grey".format(world, args.seed))
-            images.append((world, "figures/" + name))
-    command = "make experiments" if args.output == DOC else "run_experiments " + " ".join(sys.argv[1:])
-    text = [
-        "# The thesis's experiments, scored",
-        "",
-        "Generated by `{}` (`scripts/run_experiments`; deterministic: seed {}, odometry `{}`). Every preset drives "
-        "the same route of its world (`config/routes/`) in the same in-process simulator and mapping code as the "
-        "ROS nodes; `thesis_stationary` stops to scan every 1 m and at each waypoint (the thesis's protocol), "
-        "the others drive continuously and turn on the spot at waypoints. Scores: `ndt2d_mapping.metrics` "
-        "(README, \"Scoring maps\").".format(command, args.seed, args.odometry),
-        "",
-        table,
-        "",
-        "Columns: *time* - simulated seconds to drive the route (mapping time); *≤5 cm*, *≤10 cm* - share of cell "
-        "means within that distance of a true surface; *mean*, *p95* - that distance; *coverage* - share of the "
-        "surface the laser could see that lies inside some cell's 3σ ellipse; *orient.* - median angle between "
-        "elongated cells and the true surface; *ghosts* - share of cells with no true surface inside (doubled "
-        "walls); *grid/map bytes* - a 0.05 m occupancy grid of the same area against the map's bytes.",
-        "",
-        "## What the numbers say",
-        "",
-    ] + notes + [
-        "",
-        "Note on corner cells: a cell holding two surfaces (a corner, both faces of a thin wall) has its exact mean "
-        "between them, off both; the `thesis` and `window` modes keep only the latest batch of points, which often "
-        "comes from one face. This, not misplaced points, is what lowers the default's share within 5 cm.",
-        "",
-    ]
-    for world, image in images:
-        text += ["## {}".format(world), "", "![{}]({})".format(world, image), ""]
-    with atomic_write(args.output) as stream:
-        stream.write("\n".join(text))
-    print("wrote {} and {} figures in {}".format(args.output, len(images), figures), file=sys.stderr)
+    for path in args.logs:
+        if not os.path.isfile(path):
+            print("run_experiments: error: {}: no such file".format(path), file=sys.stderr)
+            return 2
+    jobs = [(path, level, preset) for path in args.logs for level in LOG_LEVELS for preset in LOG_PRESETS]
+    rows = []
+    for done, (path, level, preset) in enumerate(jobs, 1):
+        row = run_log(path, level, preset)
+        rows.append(row)
+        print("  [{}/{}] {:<16} {:<9} {:<12} ATE {:.3f} m, relation {:.3f} m / {:.2f} deg, {:.0f} scans/s".format(
+            done, len(jobs), row["log"], level, preset, row["ate"], row["relation_m"], row["relation_deg"],
+            row["scans_per_second"]), file=sys.stderr)
+    table = log_table(rows)
+    print(table)
+    print("total {:.0f} s".format(time.perf_counter() - started), file=sys.stderr)
+    if args.json:
+        with open(args.json, "w") as stream:
+            json.dump(rows, stream, indent=2)
+    if not args.no_write:
+        names = ", ".join(os.path.basename(path) for path in args.logs)
+        text = [
+            "## SLAM on recorded logs",
+            "",
+            "Generated by `run_experiments --logs {}` (the logs are not part of the repository). Each corrected log "
+            "(poses from a SLAM back end: a ground truth good to a few centimetres) is made raw by `corrupt_odometry` "
+            "(seed 1) at odometry `none` (the poses kept), `moderate` and `bad` (README, \"corrupt_odometry\"), then "
+            "mapped by `build_map` with `known_poses` (the odometry trusted) and `default` (SLAM). *ATE*: RMS error of "
+            "the laser poses after SE(2) alignment; *relation*: mean translational and rotational error of the "
+            "relative poses between scans i and i+k, k = 1, 2, 5, 10 together (Kümmerle et al. 2009); *held-out*: "
+            "share of the odd scans' points inside a 3σ ellipse of the map of the even scans, each at its estimated "
+            "pose; *loops*: loop closures kept; *scans/s*: the whole build, reading included, on this machine.".format(
+                names),
+            "",
+            table,
+            "",
+        ]
+        _replace_section(args.output, LOGS_BEGIN, LOGS_END, "\n".join(text))
+        print("wrote the logs' section of {}".format(args.output), file=sys.stderr)
+    return 0
+
+
+def _replace_section(path: str, begin: str, end: str, body: str) -> None:
+    """Put ``body`` between the ``begin`` and ``end`` markers of ``path`` (appended, with
+    its markers, if they are not there yet), leaving the rest of the file as it is."""
+    from ..mapfile import atomic_write
+
+    text = open(path).read() if os.path.exists(path) else "# Experiments, scored\n\n"
+    block = "{}\n{}\n{}".format(begin, body.rstrip("\n"), end)
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        text = head + block + rest.split(end, 1)[1]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    with atomic_write(path) as stream:
+        stream.write(text)
 
 
 if __name__ == "__main__":
