@@ -180,3 +180,75 @@ def test_keyframes_are_bounded_and_map_to_odom_is_consistent():
     np.testing.assert_allclose(se2.compose(estimator.map_to_odom, odometry[-1]), estimator.pose, atol=1e-9)
     # The first scan's pose is its odometry: the map frame starts at the odometry frame.
     np.testing.assert_allclose(estimator.trajectory()[1][0], odometry[0], atol=1e-12)
+
+
+def test_a_saved_map_is_continued_and_joined_to_the_old_graph():
+    world = ring_world()
+    truth = square_path(8.5, 1.2, 0.1)
+    odometry = drifting_odometry(truth, scale=0.02, yaw_per_metre=math.radians(0.5), noise=0.01, seed=5)
+    half = len(truth) // 2
+    first = run(world, truth[:half], odometry[:half], SlamConfig())
+    state = first.state()
+    assert len(state["stamps"]) == len(first.keyframes) and state["points"].dtype == np.float32
+    # The mapping restarts (the odometry frame goes on): the saved map -> odom carries the pose over.
+    second = SlamEstimator.from_state(SlamConfig(), state)
+    np.testing.assert_allclose(second.keyframe_poses, first.keyframe_poses, atol=1e-6)
+    rng = np.random.default_rng(9)
+    for k in range(half, len(truth)):
+        second.process(0.1 * k, scan_points_at(world, truth[k], beams=360, noise=0.01, rng=rng), odometry[k])
+    old = len(first.keyframes)
+    assert len(second.keyframes) > old
+    # The first new keyframe is joined to an old one (one graph), and the continued trajectory stays on the truth.
+    assert any(e.j == old and e.i < old for e in second.graph.edges)
+    stamps, poses = second.trajectory()
+    assert se2.distance(poses, truth[half:]).max() < 0.1
+    # The old keyframes are still there (at most nudged by the new constraints).
+    assert se2.distance(second.keyframe_poses[:old], first.keyframe_poses).max() < 0.1
+
+
+def test_relocalize_after_the_odometry_restarted():
+    world = ring_world()
+    truth = square_path(8.5, 0.6, 0.1)
+    first = run(world, truth, truth, SlamConfig())
+    second = SlamEstimator.from_state(SlamConfig(), first.state())
+    # A reboot: the odometry starts again at (0, 0, 0); the user gives the pose 0.4 m / 10° off.
+    start = 40
+    second.relocalize(se2.compose(truth[start], (0.4, -0.3, math.radians(10))))
+    rng = np.random.default_rng(2)
+    odometry = se2.between(truth[start], truth[start:])
+    for k, pose in enumerate(truth[start:start + 30]):
+        estimate = second.process(100.0 + 0.1 * k, scan_points_at(world, pose, beams=360, noise=0.01, rng=rng),
+                                  odometry[k])
+    assert se2.distance(estimate.pose, truth[start + 29]) < 0.05
+    assert se2.angle_difference(estimate.pose, truth[start + 29]) < math.radians(1)
+
+
+def test_localization_converges_from_an_offset_start_and_recovers_when_kidnapped():
+    from ndt2d_mapping.slam.localizer import LOST, TRACKING, Localizer
+
+    world = ring_world()
+    truth = square_path(8.5, 1.0, 0.1)
+    mapped = run(world, truth, truth, SlamConfig())
+    localizer = Localizer(mapped.map_points(), mapped.matcher)
+    rng = np.random.default_rng(6)
+    route = square_path(8.5, 1.0, 0.1)[200:400]           # along two sides of the ring
+    odometry = drifting_odometry(route, scale=0.02, yaw_per_metre=math.radians(1.0), seed=3)
+    localizer.set_pose(se2.compose(route[0], (0.5, 0.0, math.radians(15))))
+    errors = []
+    for k, (pose, odom) in enumerate(zip(route, odometry)):
+        estimate = localizer.process(scan_points_at(world, pose, beams=360, noise=0.01, rng=rng), odom)
+        errors.append((se2.distance(estimate.pose, pose), se2.angle_difference(estimate.pose, pose)))
+    errors = np.array(errors)
+    assert errors[5:, 0].max() < 0.1 and errors[5:, 1].max() < math.radians(2)    # converged within 5 scans
+    assert localizer.status == TRACKING and localizer.failed == 0
+    # Kidnapped: turned by 40° and carried 1 m on without the odometry noticing.  The matches
+    # fail, the pose is reported lost, the uncertainty grows and a recovery search finds it.
+    here = route[-1]
+    moved = se2.compose(here, (1.0, 0.3, math.radians(40)))
+    statuses = []
+    for k in range(60):
+        estimate = localizer.process(scan_points_at(world, moved, beams=360, noise=0.01, rng=rng), odometry[-1])
+        statuses.append(estimate.status)
+    assert LOST in statuses and localizer.recoveries >= 1
+    assert statuses[-1] == TRACKING
+    assert se2.distance(estimate.pose, moved) < 0.1 and se2.angle_difference(estimate.pose, moved) < math.radians(2)

@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import se2
 from ..errors import ConfigError
-from .keyframes import KeyframeStore
+from .keyframes import Keyframe, KeyframeStore
 from .loop_closure import LoopCandidate, LoopCloser, LoopConfig
 from .matcher import OK, LocalMap, MatcherConfig, MatchResult, Prior, match, voxel_filter
 from .pose_graph import LOOP, ODOMETRY, PoseGraph, covariance_to_local
@@ -176,6 +176,10 @@ class SlamEstimator:
         self._velocity: Optional[Tuple[np.ndarray, float]] = None   # (relative motion, dt) of the last step
         self._last_status = FIRST
         self._matched_odom: Optional[np.ndarray] = None   # odometry at the last matched scan
+        self._segment_start = 0                    # the first keyframe of this session (after a continue)
+        self._saved_map_to_odom: Optional[np.ndarray] = None
+        self._relocalize_at: Optional[np.ndarray] = None
+        self._relocalize_stddev = (0.5, math.radians(15.0))
         self._stamps: List[float] = []
         self._anchor: List[int] = []              # per scan: its keyframe
         self._relative: List[np.ndarray] = []     # per scan: its pose in that keyframe's frame
@@ -219,6 +223,8 @@ class SlamEstimator:
             estimate = ScanEstimate(pose, FIRST)
             self._add_keyframe(stamp, points, odom, pose, None, estimate)
             self._matched_odom = odom
+        elif self._last_pose is None:
+            estimate = self._continue(stamp, points, odom)
         else:
             prediction, prior = self._predict(stamp, odom)
             anchor_pose = self.graph.poses[len(self.keyframes) - 1]
@@ -358,11 +364,114 @@ class SlamEstimator:
         self.stats.loop_time += time.perf_counter() - started
         return closed
 
-    def _rebuild_local_map(self) -> None:
-        count = len(self.keyframes)
-        window = range(max(0, count - self.config.local_map_keyframes), count)
+    def _rebuild_local_map(self, around: Optional[np.ndarray] = None) -> None:
+        """The local map: the last ``local_map_keyframes`` keyframes of the current segment
+        (since the map was started or continued), filled up, while the segment is shorter,
+        with the older keyframes nearest to ``around`` (default: the latest keyframe)."""
+        count, wanted = len(self.keyframes), self.config.local_map_keyframes
+        window = list(range(max(self._segment_start, count - wanted), count))
+        if len(window) < wanted and self._segment_start > 0:
+            centre = self.graph.poses[count - 1] if around is None else around
+            older = np.arange(self._segment_start)
+            nearest = older[np.argsort(se2.distance(self.graph.poses[older], centre))][:wanted - len(window)]
+            window = sorted(nearest.tolist()) + window
         points = self.keyframes.points_in_map(self.graph.poses, window)
         self.local_map = LocalMap(voxel_filter(points, self.config.match_resolution), self.matcher)
+
+    # ------------------------------------------------------------------ saving and continuing
+    def state(self) -> Dict[str, object]:
+        """Everything needed to continue this map later (keyframes, pose graph, the last
+        map → odom correction), as arrays."""
+        frames = self.keyframes.frames
+        counts = np.array([len(f.points) for f in frames], dtype=np.int64)
+        graph = self.graph.state()
+        return {
+            "stamps": np.array([f.stamp for f in frames]),
+            "poses": graph["poses"],
+            "odom_poses": np.array([f.odom_pose if f.odom_pose is not None else (np.nan,) * 3 for f in frames]
+                                   ).reshape(-1, 3),
+            "travel": np.array([f.travel for f in frames]),
+            "point_counts": counts,
+            "points": np.vstack([f.points for f in frames]) if frames else np.zeros((0, 2), np.float32),
+            "edges": graph["edges"],
+            "edge_kinds": graph["kinds"],
+            "map_to_odom": self.map_to_odom,
+        }
+
+    @classmethod
+    def from_state(cls, config: SlamConfig, state: Dict[str, object]) -> "SlamEstimator":
+        """An estimator holding a saved map; the next scan continues it (see :meth:`_continue`)."""
+        estimator = cls(config)
+        poses = np.asarray(state["poses"], dtype=float).reshape(-1, 3)
+        counts = np.asarray(state["point_counts"], dtype=np.int64)
+        points = np.asarray(state["points"], dtype=np.float32).reshape(-1, 2)
+        ends = np.cumsum(counts)
+        odom = np.asarray(state["odom_poses"], dtype=float).reshape(-1, 3)
+        for k in range(len(poses)):
+            frame_points = points[ends[k] - counts[k]:ends[k]]
+            estimator.keyframes.frames.append(Keyframe(float(state["stamps"][k]), frame_points,
+                                                       None if np.isnan(odom[k]).any() else odom[k],
+                                                       float(state["travel"][k])))
+            estimator.graph.add_pose(poses[k])
+        for row, kind in zip(np.asarray(state["edges"], dtype=float).reshape(-1, 11), state["edge_kinds"]):
+            covariance = np.zeros((3, 3))
+            covariance[np.triu_indices(3)] = row[5:11]
+            covariance = covariance + np.triu(covariance, 1).T
+            estimator.graph.add_edge(int(row[0]), int(row[1]), row[2:5], covariance, kind)
+        if len(poses):
+            estimator.graph.optimise()
+        estimator.stats.keyframes = len(poses)
+        estimator.stats.loops_closed = sum(1 for k in state["edge_kinds"] if k == LOOP)
+        estimator._saved_map_to_odom = np.asarray(state.get("map_to_odom", np.zeros(3)), dtype=float)
+        estimator._segment_start = len(poses)
+        estimator.loops.last_closure_travel = None
+        estimator.version += 1
+        return estimator
+
+    def _continue(self, stamp: float, points: np.ndarray, odom) -> ScanEstimate:
+        """The first scan after a saved map was loaded: predicted with the saved map → odom
+        correction (the same odometry frame: the mapping node restarted while the robot's
+        odometry went on; after a reboot give the pose with :meth:`relocalize`), matched with
+        a wide prior against the saved keyframes nearest to it, and joined to the nearest
+        one by an edge, so the new keyframes and the old map form one graph."""
+        cfg = self.config
+        guess = self._relocalize_at
+        if guess is None:
+            correction = self._saved_map_to_odom if self._saved_map_to_odom is not None else np.zeros(3)
+            guess = se2.compose(correction, odom) if odom is not None else self.graph.poses[-1].copy()
+        prior = Prior.diagonal(guess, self._relocalize_stddev[0], self._relocalize_stddev[1])
+        self._rebuild_local_map(around=guess)
+        query = voxel_filter(points, cfg.match_resolution, cfg.match_max_points)
+        result = match(self.local_map, query, guess, prior, self.matcher,
+                       search_yaw=min(math.pi, 3 * self._relocalize_stddev[1]))
+        pose = result.pose if result.success else guess
+        nearest = int(np.argmin(se2.distance(self.graph.poses, pose)))
+        travel = self.keyframes[nearest].travel + float(se2.distance(self.graph.poses[nearest], pose))
+        self.keyframes.add(stamp, points, odom, travel)
+        key = self.graph.add_pose(pose, prior_covariance=None if result.success else prior.covariance)
+        if result.success:
+            self.graph.add_edge(nearest, key, se2.between(self.graph.poses[nearest], pose),
+                                covariance_to_local(result.covariance, pose[2]), ODOMETRY)
+            self.stats.matched += 1
+        else:
+            self.stats.failed[result.reason] = self.stats.failed.get(result.reason, 0) + 1
+        self.graph.optimise()
+        self.stats.keyframes = len(self.keyframes)
+        self.version += 1
+        self._matched_odom = odom
+        self._relocalize_at = None
+        pose = self.graph.poses[key].copy()
+        self._rebuild_local_map()
+        estimate = ScanEstimate(pose, MATCHED if result.success else FAILED, result, keyframe=True)
+        return estimate
+
+    def relocalize(self, pose, stddev_xy: float = 0.5, stddev_yaw: float = math.radians(15.0)) -> None:
+        """Continue the map from ``pose`` (map frame) ± the given uncertainty at the next
+        scan, instead of the saved map → odom correction (the robot was moved, or rebooted
+        and its odometry restarted)."""
+        self._relocalize_at = np.asarray(pose, dtype=float).copy()
+        self._relocalize_stddev = (stddev_xy, stddev_yaw)
+        self._last_pose = None
 
     def map_points(self) -> np.ndarray:
         """(P, 2) every keyframe's points at its current pose, in the map frame."""

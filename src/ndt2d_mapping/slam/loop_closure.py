@@ -189,44 +189,54 @@ class LoopCloser:
         query = voxel_filter(keyframes.points_in_frame(poses, query_indices, j), self.matcher_resolution)
         if len(submap) < 50 or len(query) < self.matcher.min_points:
             return None
-        raster = LikelihoodRaster(submap, cfg.raster_resolution)
-        peaks = correlative_search(raster, query, poses[j], radius, cfg.search_yaw, cfg.yaw_step)
-        if not peaks:
-            return None
-        best_score, best_pose, best_scores = max(peaks, key=lambda p: p[0])
-        if best_score < cfg.min_correlative_score:
+        found = find_place(submap, query, poses[j], radius, cfg.search_yaw, self.matcher, cfg)
+        if found is None:
             self.rejected += 1
             return None
-        result = match(submap, query, best_pose, config=self.matcher)
-        if not result.success or result.overlap < cfg.min_overlap or result.degenerate:
-            self.rejected += 1
-            return None
-        # Ambiguity: the best correlative peak that is another place (another heading, or
-        # the same heading more than ambiguity_distance away), refined too.  If it
-        # converges to the same pose it was the same basin; if it converges elsewhere with
-        # nearly the same score, the place is ambiguous (a corridor, identical rooms).
-        rival_score, rival_pose = -1.0, None
-        for score, pose, scores in peaks:
-            if abs(math.remainder(pose[2] - best_pose[2], 2 * math.pi)) > math.radians(10):
-                if score > rival_score:
-                    rival_score, rival_pose = score, pose
-        far_score, far_pose = _far_peak(best_scores, poses[j], best_pose, raster.resolution, cfg.ambiguity_distance)
-        if far_pose is not None and far_score / len(query) > rival_score:
-            rival_score, rival_pose = far_score / len(query), far_pose
-        ambiguity = 0.0
-        if rival_pose is not None and rival_score > cfg.max_ambiguity * cfg.min_correlative_score:
-            rival = match(submap, query, rival_pose, config=self.matcher)
-            elsewhere = se2.distance(rival.pose, result.pose) > cfg.ambiguity_distance or \
-                se2.angle_difference(rival.pose, result.pose) > math.radians(10)
-            if rival.success and elsewhere:
-                ambiguity = rival.score / result.score if result.score > 0 else 1.0
-        if ambiguity > cfg.max_ambiguity:
-            self.rejected += 1
-            return None
+        result, best_score, ambiguity = found
         self.verified += 1
         return LoopCandidate(i, j, result.pose, result.covariance, result, best_score, ambiguity)
 
     matcher_resolution = 0.1
+
+
+def find_place(submap: LocalMap, query: np.ndarray, centre, radius: float, yaw_window: float,
+               matcher: MatcherConfig, config: LoopConfig) -> Optional[Tuple[MatchResult, float, float]]:
+    """Where ``query`` (points in its own frame) lies in ``submap``, searched within
+    ±``radius`` m and ±``yaw_window`` of ``centre``: a correlative search, the NDT
+    refinement of its best peak, and the ambiguity test (see the module docstring).
+    (match, correlative score, ambiguity), or None if not found or not unambiguous."""
+    raster = LikelihoodRaster(submap, config.raster_resolution)
+    peaks = correlative_search(raster, query, centre, radius, yaw_window, config.yaw_step)
+    if not peaks:
+        return None
+    best_score, best_pose, best_scores = max(peaks, key=lambda p: p[0])
+    if best_score < config.min_correlative_score:
+        return None
+    result = match(submap, query, best_pose, config=matcher)
+    if not result.success or result.overlap < config.min_overlap or result.degenerate:
+        return None
+    # Ambiguity: the best correlative peak that is another place (another heading, or the
+    # same heading more than ambiguity_distance away), refined too.  If it converges to the
+    # same pose it was the same basin; if it converges elsewhere with nearly the same
+    # score, the place is ambiguous (a corridor, identical rooms).
+    rival_score, rival_pose = -1.0, None
+    for score, pose, _ in peaks:
+        if abs(math.remainder(pose[2] - best_pose[2], 2 * math.pi)) > math.radians(10) and score > rival_score:
+            rival_score, rival_pose = score, pose
+    far_score, far_pose = _far_peak(best_scores, centre, best_pose, raster.resolution, config.ambiguity_distance)
+    if far_pose is not None and far_score / len(query) > rival_score:
+        rival_score, rival_pose = far_score / len(query), far_pose
+    ambiguity = 0.0
+    if rival_pose is not None and rival_score > config.max_ambiguity * config.min_correlative_score:
+        rival = match(submap, query, rival_pose, config=matcher)
+        elsewhere = se2.distance(rival.pose, result.pose) > config.ambiguity_distance or \
+            se2.angle_difference(rival.pose, result.pose) > math.radians(10)
+        if rival.success and elsewhere:
+            ambiguity = rival.score / result.score if result.score > 0 else 1.0
+    if ambiguity > config.max_ambiguity:
+        return None
+    return result, best_score, ambiguity
 
 
 def _far_peak(scores: np.ndarray, centre, best: np.ndarray, resolution: float, distance: float):
