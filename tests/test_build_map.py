@@ -131,7 +131,7 @@ def test_held_out_json(tmp_path, capsys):
     assert code == 0, err
     summary = json.loads(out)
     assert set(summary) == {"input", "preset", "scans_read", "seconds", "scans_per_second", "skipped_messages",
-                            "stopped_by", "scans_without_pose", "files", "map", "held_out"}
+                            "stopped_by", "scans_without_pose", "files", "map", "held_out", "invalid_records", "notes"}
     assert summary["scans_read"] == SCANS and summary["preset"] == "default" and summary["stopped_by"] is None
     assert summary["skipped_messages"] == {"NEFF": SCANS}
     assert summary["map"]["scans_used"] == SCANS // 2                 # the even scans build the map

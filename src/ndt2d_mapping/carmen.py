@@ -9,22 +9,31 @@ Lines (whitespace separated, one message each)::
 FLASER's ``x y theta`` is the laser's pose, ``odom_x odom_y odom_theta`` the robot's
 (centre) odometry; see :func:`laser_pose`.  ``#`` comments are ignored and PARAM lines
 are read for the laser's settings (:func:`geometry_from_params`); other message types
-(RLASER, NEFF, ROBOTLASER1, …) are skipped and counted.  A malformed line raises
-:class:`LogFormatError` with its line number, unless ``keep_partial`` is set, in which
-case reading stops there and the scans before it are kept.
+(RLASER, NEFF, ROBOTLASER1, …) are skipped and counted; lines whose first word is not
+a message name (binary data, say) are counted as ``(not CARMEN lines)``.  A FLASER or
+ODOM whose pose or timestamp is not finite, or a FLASER of more than MAX_BEAMS beams,
+is skipped and counted in ``CarmenLog.invalid`` (``ndt2d_mapping.validation``).  A
+malformed line (or one longer than MAX_LINE_BYTES) raises :class:`LogFormatError`
+with its line number, unless ``keep_partial`` is set, in which case reading stops
+there and the scans before it are kept.
 """
 from __future__ import annotations
 
 import gzip
 import math
+import re
 import zlib
 from dataclasses import dataclass, field, replace
 from typing import Dict, Iterator, List, Optional, Tuple
 
 import numpy as np
 
-from .errors import LogFormatError
+from .errors import InputRejected, LogFormatError, UntrustedFileError
 from .scan import ScanData
+from .validation import BAD_POSE, MAX_BEAMS, ROS_TIME_MAX, TOO_MANY_BEAMS, is_finite, read_bounded_lines, shorten
+
+MESSAGE_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,31}$")   # FLASER, ROBOTLASER1, NEFF, ...
+NOT_CARMEN = "(not CARMEN lines)"
 
 
 @dataclass
@@ -69,8 +78,15 @@ class CarmenLog:
 
     params: Dict[str, str] = field(default_factory=dict)
     skipped: Dict[str, int] = field(default_factory=dict)
+    invalid: Dict[str, int] = field(default_factory=dict)   # FLASER/ODOM records skipped, by reason
+    first_invalid: Optional[str] = None                      # the first of them, with its line
     lines: int = 0
     error: Optional[str] = None
+
+    def reject(self, rejected: InputRejected, path: str, number: int) -> None:
+        self.invalid[rejected.reason] = self.invalid.get(rejected.reason, 0) + 1
+        if self.first_invalid is None:
+            self.first_invalid = "{}: line {}: {}".format(path, number, rejected)
     synthetic_clock: Optional[float] = None   # carmen_to_bag: the time step it stamped messages with
 
 
@@ -126,26 +142,38 @@ def read_carmen(path: str, geometry: Optional[LaserGeometry] = None, keep_partia
     with stream:
         number = 0
         try:
-            for number, line in enumerate(stream, 1):
+            for number, line in enumerate(read_bounded_lines(stream), 1):
                 log.lines = number
                 fields = line.split(None, 1)
                 if not fields or fields[0].startswith("#"):
                     continue
                 kind, rest = fields[0], fields[1] if len(fields) > 1 else ""
-                if kind == "FLASER":
-                    if g is None:
-                        g = geometry_from_params(log.params)
-                    elif g.range_max is None:
-                        g = replace(g, range_max=geometry_from_params(log.params).range_max)
-                    yield _flaser(path, number, rest, g, layouts)
-                elif kind == "ODOM":
-                    yield _odom(path, number, rest)
-                elif kind == "PARAM":
-                    parts = rest.split()
-                    if len(parts) >= 2:
-                        log.params[parts[0]] = parts[1]
-                else:
-                    log.skipped[kind] = log.skipped.get(kind, 0) + 1
+                try:
+                    if kind == "FLASER":
+                        if g is None:
+                            g = geometry_from_params(log.params)
+                        elif g.range_max is None:
+                            g = replace(g, range_max=geometry_from_params(log.params).range_max)
+                        yield _flaser(path, number, rest, g, layouts)
+                    elif kind == "ODOM":
+                        yield _odom(path, number, rest)
+                    elif kind == "PARAM":
+                        parts = rest.split()
+                        if len(parts) >= 2 and len(log.params) < 10_000:
+                            log.params[parts[0][:200]] = parts[1][:200]
+                    else:
+                        kind = kind if MESSAGE_NAME.match(kind) else NOT_CARMEN
+                        if kind in log.skipped or len(log.skipped) < 100:
+                            log.skipped[kind] = log.skipped.get(kind, 0) + 1
+                        else:
+                            log.skipped[NOT_CARMEN] = log.skipped.get(NOT_CARMEN, 0) + 1
+                except InputRejected as rejected:
+                    log.reject(rejected, path, number)
+        except UntrustedFileError as exc:
+            message = "{}: line {}: {}".format(path, number + 1, exc)
+            if not keep_partial:
+                raise LogFormatError(message) from None
+            log.error = message
         except LogFormatError as exc:
             if not keep_partial:
                 raise
@@ -164,7 +192,7 @@ def _fields(path: str, number: int, parts: List[str], count: int, what: str) -> 
         return [float(v) for v in parts[:count]]
     except ValueError:
         bad = next(v for v in parts[:count] if not _is_float(v))
-        raise LogFormatError("{}: line {}: {}: {!r} is not a number".format(path, number, what, bad)) from None
+        raise LogFormatError("{}: line {}: {}: {} is not a number".format(path, number, what, shorten(bad, 40))) from None
 
 
 def _is_float(text: str) -> bool:
@@ -180,10 +208,12 @@ def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> Car
     try:
         beams = int(parts[0])
     except (ValueError, IndexError):
-        raise LogFormatError("{}: line {}: FLASER: the beam count {!r} is not an integer".format(
-            path, number, parts[0] if parts else "")) from None
+        raise LogFormatError("{}: line {}: FLASER: the beam count {} is not an integer".format(
+            path, number, shorten(parts[0] if parts else "", 40))) from None
     if beams < 1:
         raise LogFormatError("{}: line {}: FLASER: the beam count must be positive, got {}".format(path, number, beams))
+    if beams > MAX_BEAMS:
+        raise InputRejected(TOO_MANY_BEAMS, "FLASER of {} beams (at most {})".format(beams, MAX_BEAMS))
     if len(parts) < beams + 8:   # the count, the ranges, 6 pose values, the timestamp
         raise LogFormatError("{}: line {}: FLASER with {} beams needs at least {} fields after the count (ranges, "
                              "pose, odometry pose, timestamp), got {} (truncated line?)".format(
@@ -192,8 +222,12 @@ def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> Car
         ranges = np.array(parts[1:beams + 1], dtype=float)
     except ValueError:
         bad = next(v for v in parts[1:beams + 1] if not _is_float(v))
-        raise LogFormatError("{}: line {}: FLASER range {!r} is not a number".format(path, number, bad)) from None
+        raise LogFormatError("{}: line {}: FLASER range {} is not a number".format(
+            path, number, shorten(bad, 40))) from None
     x, y, theta, ox, oy, otheta, stamp = _fields(path, number, parts[beams + 1:beams + 8], 7, "FLASER pose")
+    if not is_finite(x, y, theta, ox, oy, otheta, stamp):
+        raise InputRejected(BAD_POSE, "FLASER pose, odometry pose or timestamp not finite: {} {} {} {} {} {} {}".format(
+            x, y, theta, ox, oy, otheta, stamp))
     layout = layouts.get(beams)
     if layout is None:
         layout = layouts[beams] = g.layout(beams)
@@ -207,6 +241,9 @@ def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> Car
 
 def _odom(path: str, number: int, rest: str) -> CarmenOdom:
     x, y, theta, tv, rv, _accel, stamp = _fields(path, number, rest.split(), 7, "ODOM")
+    if not is_finite(x, y, theta, tv, rv, stamp):
+        raise InputRejected(BAD_POSE, "ODOM pose, speeds or timestamp not finite: {} {} {} {} {} {}".format(
+            x, y, theta, tv, rv, stamp))
     return CarmenOdom(stamp, (x, y, theta), tv, rv, number)
 
 
@@ -239,9 +276,12 @@ def laser_pose(record: CarmenScan, pose: str = "corrected", params: Optional[Dic
 def timestamps_usable(path: str, keep_partial: bool = True) -> bool:
     """Whether the FLASER/ODOM timestamps of a log can serve as a clock: increasing
     from message to message (95 % of steps), no step over a minute.  Some logs print
-    them with six significant digits (e.g. ``1.13486e+09``: a 10,000 s resolution)."""
+    them with six significant digits (e.g. ``1.13486e+09``: a 10,000 s resolution)),
+    and every one a valid ROS time (0 to 2³² s)."""
     stamps = [r.scan.stamp if isinstance(r, CarmenScan) else r.stamp
               for r in read_carmen(path, keep_partial=keep_partial) if isinstance(r, (CarmenScan, CarmenOdom))]
+    if stamps and not all(0.0 <= t <= ROS_TIME_MAX for t in stamps):
+        return False
     if len(stamps) < 2:
         return True
     steps = np.diff(np.asarray(stamps, dtype=float))

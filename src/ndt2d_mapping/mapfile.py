@@ -25,26 +25,34 @@ Columns by ``config.cell_update``:
 * ``window``: as thesis, plus ``history: [[ix, iy, slot, mean_x, mean_y, sigma_along,
   sigma_across, beta], ...]`` (the last window_size fits).
 
-Every write goes to a temporary file in the same folder, then is renamed over the
-target: a crash never leaves a half-written map.  Loading checks everything and
-raises :class:`MapFileError` naming the file (and row) at fault; it never writes.
+Every write goes through :mod:`ndt2d_mapping.safe_write`: a temporary file in the same
+folder, loaded back with :func:`load_map` before it is renamed over the target, and
+never over a better file (:func:`refuse_replacing_map`: an empty map does not replace
+one with cells, nor any file that is not a map of this format).  A crash never leaves
+a half-written map; a refused save raises :class:`~ndt2d_mapping.errors.WriteRefused`
+and leaves the target as it was.
+
+Loading reads the file under limits before parsing anything (size, nesting, no
+aliases, standard tags only: :func:`ndt2d_mapping.validation.safe_yaml_load`), checks
+everything and raises :class:`MapFileError` naming the file (and row) at fault; it
+never writes.
 """
 from __future__ import annotations
 
 import datetime
 import math
 import os
-import tempfile
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
 
 import numpy as np
 import yaml
 
-from .errors import ConfigError, MapFileError
+from .errors import ConfigError, MapFileError, UntrustedFileError
 from .mapping import MappingConfig, config_as_dict, mapping_config_from_dict
 from .ndt import NDTGrid
+from .safe_write import AUTO, checked_path, checked_write, write_checked
+from .validation import MAX_CELLS, MAX_FRAME_ID_LENGTH, MAX_MAP_FILE_BYTES, safe_yaml_load, shorten
 
 FORMAT = "ndt2d_map"
 VERSION = 1
@@ -58,39 +66,16 @@ PENDING_COLUMNS = ["ix", "iy", "x", "y"]
 TRAJECTORY_COLUMNS = ["x", "y", "yaw"]
 
 
-@contextmanager
-def atomic_path(path: str):
-    """A temporary path beside ``path`` to write to; on success it is renamed over
-    ``path`` (with the target's permissions, or rw-r--r--), on failure removed, and
-    ``path`` is left as it was."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=folder)
-    os.close(handle)
-    try:
-        try:   # mkstemp makes the file private (0600)
-            os.chmod(temporary, os.stat(path).st_mode & 0o777)
-        except OSError:
-            os.chmod(temporary, 0o644)
-        yield temporary
-        os.replace(temporary, path)
-    except BaseException:
-        try:
-            os.unlink(temporary)
-        except OSError:
-            pass
-        raise
+def atomic_path(path: str, check=AUTO, refuse=None, force: bool = False):
+    """A temporary path beside ``path`` that is checked and renamed over it on success
+    (:func:`ndt2d_mapping.safe_write.checked_path`; the check by default by extension)."""
+    return checked_path(path, check, refuse, force)
 
 
-@contextmanager
-def atomic_write(path: str, mode: str = "w"):
-    """A stream to a temporary file beside ``path``, flushed to disk and renamed over
-    ``path`` on success (see :func:`atomic_path`)."""
-    with atomic_path(path) as temporary:
-        with open(temporary, mode) as stream:
-            yield stream
-            stream.flush()
-            os.fsync(stream.fileno())
+def atomic_write(path: str, mode: str = "w", check=AUTO, refuse=None, force: bool = False):
+    """A stream to a temporary file beside ``path``, checked, fsynced and renamed over
+    ``path`` on success (:func:`ndt2d_mapping.safe_write.checked_write`)."""
+    return checked_write(path, mode, check, refuse, force)
 
 
 def _number(value: float) -> str:
@@ -128,9 +113,13 @@ class LoadedMap:
 
 
 def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "odom",
-             statistics: Optional[Dict[str, Any]] = None, trajectory: Optional[np.ndarray] = None) -> int:
-    """Write ``grid`` to ``path`` atomically; returns the file's size in bytes.
-    ``trajectory``: (P, 3) laser poses (x, y, yaw) along the way, kept for scoring."""
+             statistics: Optional[Dict[str, Any]] = None, trajectory: Optional[np.ndarray] = None,
+             force: bool = False) -> int:
+    """Write ``grid`` to ``path`` atomically, checked by loading it back, and only over
+    a worse file (:func:`refuse_replacing_map`, skipped with ``force``); returns the
+    file's size in bytes.  Raises :class:`~ndt2d_mapping.errors.WriteRefused` (the
+    target left as it was).  ``trajectory``: (P, 3) laser poses (x, y, yaw) along the
+    way, kept for scoring; rows that are not finite are left out."""
     state = grid.state()
     mode = config.ndt.cell_update
     header = {
@@ -176,14 +165,45 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
             rows_written["history"] = len(history)
     if trajectory is not None and len(trajectory):
         trajectory = np.asarray(trajectory, dtype=float).reshape(-1, 3)
+        trajectory = trajectory[np.isfinite(trajectory).all(axis=1)]
+    if trajectory is not None and len(trajectory):
         body += "trajectory_columns: {}\ntrajectory:\n".format(_flow(TRAJECTORY_COLUMNS)) + _rows(trajectory, 0)
         rows_written["trajectory"] = len(trajectory)
     header["rows"] = rows_written
     text = "# NDT map of ndt2d_mapping (format: README, 'Map file format').\n"
     text += yaml.safe_dump(header, sort_keys=False, default_flow_style=None, width=100) + body
-    with atomic_write(path) as stream:
-        stream.write(text)
-    return len(text.encode())
+    return write_checked(path, text, check=load_map, refuse=refuse_replacing_map, force=force)
+
+
+def _head(path: str, size: int = 4096) -> bytes:
+    try:
+        with open(path, "rb") as stream:
+            return stream.read(size)
+    except OSError:
+        return b""
+
+
+def refuse_replacing_map(path: str, new: Optional["LoadedMap"]) -> Optional[str]:
+    """Why the file at ``path`` must not be replaced by the map ``new`` (None: it may):
+    it is not a regular file; it is not a map of this format (someone's other file);
+    it is a map of a newer format version; or it has cells and ``new`` has none.  A
+    broken map of this format (truncated, say) may be replaced by a good one."""
+    if not os.path.isfile(path) or os.path.islink(path):
+        return "it is not a regular file"
+    try:
+        old = load_map(path)
+    except MapFileError:
+        head = _head(path)
+        if ("format: " + FORMAT).encode() not in head:
+            return "it is not an {} map; give another path, remove it or force".format(FORMAT)
+        for line in head.decode(errors="replace").splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "version" and value.strip().isdigit() and int(value) > VERSION:
+                return "it is a map of format version {}, newer than this program's {}".format(value.strip(), VERSION)
+        return None
+    if len(old.grid) and new is not None and not len(new.grid):
+        return "the new map is empty and the map there has {} cells; force to replace it".format(len(old.grid))
+    return None
 
 
 def _flow(items) -> str:
@@ -208,11 +228,12 @@ def _table(path: str, doc: Dict[str, Any], key: str, columns, required: bool = T
                                "(or was edited without updating 'rows')".format(path, key, len(rows), expected))
     for number, row in enumerate(rows):
         if not isinstance(row, list) or len(row) != len(columns):
-            raise MapFileError("{}: {} row {} must hold {} numbers ({}), got {!r}".format(
-                path, key, number + 1, len(columns), ", ".join(columns), row))
+            raise MapFileError("{}: {} row {} must hold {} numbers ({}), got {}".format(
+                path, key, number + 1, len(columns), ", ".join(columns), shorten(row, 200)))
         for value in row:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise MapFileError("{}: {} row {}: {!r} is not a finite number".format(path, key, number + 1, value))
+                raise MapFileError("{}: {} row {}: {} is not a finite number".format(
+                    path, key, number + 1, shorten(value, 60)))
     return np.array(rows, dtype=float).reshape(-1, len(columns))
 
 
@@ -220,30 +241,44 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     """Read and check a map file.  With ``expect``, the map must have been built with
     the same cell_size and cell_update (else it cannot be continued)."""
     try:
-        with open(path) as stream:
-            doc = yaml.load(stream, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+        doc = safe_yaml_load(path, MAX_MAP_FILE_BYTES)
     except FileNotFoundError:
         raise MapFileError("{}: no such map file".format(path)) from None
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise MapFileError("{}: not a valid YAML map file: {}".format(path, exc)) from None
+    except IsADirectoryError:
+        raise MapFileError("{}: is a folder, not a map file".format(path)) from None
+    except OSError as exc:
+        raise MapFileError("{}: cannot read: {}".format(path, exc.strerror or exc)) from None
+    except UntrustedFileError as exc:
+        detail = str(exc)
+        detail = detail[len(path) + 2:] if detail.startswith(path + ": ") else detail
+        raise MapFileError("{}: not a valid YAML map file: {}".format(path, detail)) from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise MapFileError("{}: not an ndt2d_mapping map (expected 'format: {}')".format(path, FORMAT))
     version = doc.get("version")
     if version != VERSION:
-        raise MapFileError("{}: map format version {!r} is not supported (this is version {})".format(
-            path, version, VERSION))
+        raise MapFileError("{}: map format version {} is not supported (this is version {})".format(
+            path, shorten(version, 40), VERSION))
+    for key in ("config", "statistics", "rows"):
+        if doc.get(key) is not None and not isinstance(doc[key], dict):
+            raise MapFileError("{}: {!r} must be a mapping, got {}".format(path, key, shorten(doc[key], 60)))
+    frame_id = doc.get("frame_id", "odom")
+    if not isinstance(frame_id, str) or not 0 < len(frame_id) <= MAX_FRAME_ID_LENGTH:
+        raise MapFileError("{}: 'frame_id' must be a frame name, got {}".format(path, shorten(frame_id, 60)))
     try:
         config = mapping_config_from_dict(doc.get("config") or {})
-    except ConfigError as exc:
-        raise MapFileError("{}: bad 'config': {}".format(path, exc)) from None
+    except (ConfigError, TypeError) as exc:
+        raise MapFileError("{}: bad 'config': {}".format(path, shorten(str(exc), 300))) from None
+    if config.ndt.min_stddev > config.ndt.cell_size or config.ellipse_sigma > 10:
+        raise MapFileError("{}: 'config': min_stddev {} m larger than the cell or ellipse_sigma {} above 10: "
+                           "not a map's configuration".format(path, config.ndt.min_stddev, config.ellipse_sigma))
     cell_size = doc.get("cell_size")
     if cell_size != config.ndt.cell_size:
-        raise MapFileError("{}: cell_size {!r} disagrees with config cell_size {!r}".format(
-            path, cell_size, config.ndt.cell_size))
+        raise MapFileError("{}: cell_size {} disagrees with config cell_size {!r}".format(
+            path, shorten(cell_size, 40), config.ndt.cell_size))
     mode = config.ndt.cell_update
     if doc.get("columns") != COLUMNS[mode]:
-        raise MapFileError("{}: columns {!r} do not fit cell_update {!r} (expected {})".format(
-            path, doc.get("columns"), mode, COLUMNS[mode]))
+        raise MapFileError("{}: columns {} do not fit cell_update {!r} (expected {})".format(
+            path, shorten(doc.get("columns"), 200), mode, COLUMNS[mode]))
     if expect is not None:
         for name in ("cell_size", "cell_update"):
             have, want = getattr(config.ndt, name), getattr(expect.ndt, name)
@@ -251,7 +286,14 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
                 raise MapFileError("{}: the map was built with {} {!r}; this configuration uses {!r}, so the map "
                                    "cannot be continued".format(path, name, have, want))
     table = _table(path, doc, "cells", COLUMNS[mode])
+    if len(table) > MAX_CELLS:
+        raise MapFileError("{}: {:,} cells, more than the limit of {:,}".format(path, len(table), MAX_CELLS))
     index = table[:, 0:2]
+    if len(index) and np.abs(index).max() * config.ndt.cell_size > config.ndt.max_extent + config.ndt.cell_size:
+        row = int(np.flatnonzero(np.abs(index).max(axis=1) * config.ndt.cell_size
+                                 > config.ndt.max_extent + config.ndt.cell_size)[0]) + 1
+        raise MapFileError("{}: cells row {}: the cell lies beyond max_extent ({} m)".format(
+            path, row, config.ndt.max_extent))
     if not np.array_equal(index, np.round(index)):
         raise MapFileError("{}: cell indices ix, iy must be integers".format(path))
     index = index.astype(np.int64)
@@ -264,7 +306,9 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     column = {name: i for i, name in enumerate(COLUMNS[mode])}
     mean = table[:, [column["mean_x"], column["mean_y"]]]
     outside = np.any((mean < index * size - 1e-6) | (mean > (index + 1) * size + 1e-6), axis=1)
-    if mode == "exact" and outside.any():
+    far = np.any(np.abs(mean - (index + 0.5) * size) > 2.0 * size, axis=1)   # thesis/window: μ of the cell's points
+    if outside.any() and (mode == "exact" or far.any()):
+        outside = outside if mode == "exact" else far
         row = int(np.flatnonzero(outside)[0]) + 1
         raise MapFileError("{}: cells row {}: the mean lies outside cell ({}, {})".format(path, row, *index[row - 1]))
     state: Dict[str, np.ndarray] = {"index": index, "n_seen": n}
@@ -278,6 +322,12 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
         if bad.any():
             row = int(np.flatnonzero(bad)[0]) + 1
             raise MapFileError("{}: cells row {}: the covariance is not positive semi-definite".format(path, row))
+        # Points inside a cell of side s have variances of at most s² (two points at
+        # opposite corners, n − 1 in the denominator): more is not a cell of this map.
+        large = np.maximum(np.maximum(cxx, cyy), np.abs(cxy)) > 1.5 * size * size
+        if large.any():
+            row = int(np.flatnonzero(large)[0]) + 1
+            raise MapFileError("{}: cells row {}: the covariance is larger than the cell".format(path, row))
         mean_rel = mean - index * size
         k = np.where(n > 1, n - 1, 0)
         state["sums"] = np.column_stack([n * mean_rel[:, 0], n * mean_rel[:, 1],
@@ -295,6 +345,9 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
         state["beta"] = table[:, 8]
         if (state["sigma"] < 0).any():
             raise MapFileError("{}: a sigma is negative".format(path))
+        if (state["sigma"] > 1.5 * size).any():
+            row = int(np.flatnonzero((state["sigma"] > 1.5 * size).any(axis=1))[0]) + 1
+            raise MapFileError("{}: cells row {}: a sigma is larger than the cell".format(path, row))
         pending = _table(path, doc, "pending", PENDING_COLUMNS, required=False)
         slots = _slots(path, index, pending[:, 0:2], "pending")
         state["pending"], state["pending_slot"] = pending[:, 2:4], slots
@@ -313,7 +366,7 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     except ValueError as exc:
         raise MapFileError("{}: {}".format(path, exc)) from None
     trajectory = _table(path, doc, "trajectory", TRAJECTORY_COLUMNS, required=False)
-    return LoadedMap(grid, config, str(doc.get("frame_id", "odom")), dict(doc.get("statistics") or {}), trajectory)
+    return LoadedMap(grid, config, frame_id, dict(doc.get("statistics") or {}), trajectory)
 
 
 def _slots(path: str, index: np.ndarray, rows: np.ndarray, what: str) -> np.ndarray:

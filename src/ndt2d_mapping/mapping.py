@@ -19,6 +19,7 @@ from .errors import ConfigError
 from .ndt import NDTConfig, NDTGrid
 from .poses import PoseHistory
 from .scan import NO_VALID_RANGES, ScanData, ScanRejected, beam_times, scan_points, validate_scan
+from .validation import BAD_POSE, MAX_CELLS, poses_finite
 
 PACKAGE_ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
 PRESETS_DIR = os.path.join(PACKAGE_ROOT, "config", "presets")
@@ -30,6 +31,7 @@ GATINGS = ("none", "no_rotation", "stationary_only")
 ROTATING = "rotating"
 MOVING = "moving"
 NO_POSE = "no_pose"
+MAP_FULL = "map_full"     # the map reached max_cells: scans are no longer added
 
 
 @dataclass(frozen=True)
@@ -159,10 +161,13 @@ class Mapper:
     """The ``Robot`` pipeline's core: gate a scan on the robot's motion, turn it into
     points with the given laser poses and bin them into the NDT grid."""
 
-    def __init__(self, config: MappingConfig, grid: Optional[NDTGrid] = None):
+    def __init__(self, config: MappingConfig, grid: Optional[NDTGrid] = None, max_cells: int = MAX_CELLS):
+        """``max_cells``: once the map has that many cells, further scans are skipped
+        (counted as ``map_full``): memory stays bounded whatever the points."""
         self.config = config.validate()
         self.grid = grid if grid is not None else NDTGrid(config.ndt)
         self.stats = MapStatistics()
+        self.max_cells = max_cells
 
     def gate(self, max_linear: float, max_angular: float) -> Optional[str]:
         """Reason to skip a scan taken while the robot moved at up to ``max_linear`` m/s
@@ -179,7 +184,9 @@ class Mapper:
     def integrate(self, scan: ScanData, poses, motion: Optional[Tuple[float, float]] = None) -> Optional[str]:
         """Add one scan.  ``poses``: the laser pose (3,) or one per beam (N, 3) in the map
         frame; ``motion``: (max |v|, max |ω|) during the scan, for gating.  Returns None
-        when the scan was used, else the reason it was skipped (also counted)."""
+        when the scan was used, else the reason it was skipped (also counted): a scan that
+        fails :func:`~ndt2d_mapping.scan.validate_scan`, poses that are not finite or lie
+        beyond ``max_extent`` (``bad_pose``), a full map (``map_full``)."""
         started = time.perf_counter()
         self.stats.scans_received += 1
         try:
@@ -187,6 +194,12 @@ class Mapper:
         except ScanRejected as rejected:
             self.stats.skip(rejected.reason)
             return rejected.reason
+        if not poses_finite(poses, self.config.ndt.max_extent):
+            self.stats.skip(BAD_POSE)
+            return BAD_POSE
+        if len(self.grid) >= self.max_cells:
+            self.stats.skip(MAP_FULL)
+            return MAP_FULL
         if motion is not None:
             reason = self.gate(*motion)
             if reason is not None:

@@ -17,11 +17,12 @@ from typing import Callable, Dict, Iterator, List, Optional, Tuple
 import numpy as np
 
 from .carmen import CarmenLog, CarmenScan, LaserGeometry, laser_pose, read_carmen
-from .errors import LogFormatError
+from .errors import LogFormatError, UntrustedFileError
 from .mapping import MappingConfig
 from .metrics import HeldOutScores, score_held_out
 from .scan import ScanRejected, scan_points, validate_scan
 from .session import MappingSession
+from .validation import read_bounded_lines
 
 
 @dataclass
@@ -115,6 +116,6 @@ def count_scans(path: str) -> Optional[int]:
             if probe.read(13).startswith(b"#ROSBAG V2.0"):
                 return None
         with open_log(path) as stream:
-            return sum(1 for line in stream if line.startswith("FLASER"))
-    except (OSError, EOFError, zlib.error, LogFormatError):   # reading proper will report it
+            return sum(1 for line in read_bounded_lines(stream) if line.startswith("FLASER"))
+    except (OSError, EOFError, zlib.error, LogFormatError, UntrustedFileError):   # reading proper will report it
         return None

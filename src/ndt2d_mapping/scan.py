@@ -9,19 +9,18 @@ from typing import Tuple
 
 import numpy as np
 
-# Reasons a scan is skipped, as counted in the statistics.
+from .errors import InputRejected
+from .validation import BAD_HEADER, check_scan_header
+
+# Reasons a scan is skipped, as counted in the statistics (and those of
+# ndt2d_mapping.validation: bad_header, bad_time, too_many_beams, bad_frame_id).
 LENGTH_MISMATCH = "length_mismatch"
 ZERO_INCREMENT = "zero_increment"
 NO_VALID_RANGES = "no_valid_ranges"
-BAD_HEADER = "bad_header"
 
 
-class ScanRejected(ValueError):
+class ScanRejected(InputRejected):
     """A scan that cannot be used; ``reason`` is one of the constants above."""
-
-    def __init__(self, reason: str, message: str):
-        super().__init__(message)
-        self.reason = reason
 
 
 @dataclass
@@ -44,14 +43,18 @@ class ScanData:
 def validate_scan(scan: ScanData, length_tolerance: int = 1) -> np.ndarray:
     """Check a scan and return the mask (N,) of its usable ranges.
 
-    Raises :class:`ScanRejected` when the increment is zero or not finite, when the
+    Raises :class:`ScanRejected` when a header field breaks a rule of
+    :func:`ndt2d_mapping.validation.check_scan_header` (not finite, out of bounds, a ray
+    time outside ROS time, too many beams), when the increment is zero, when the
     number of ranges disagrees with (angle_max − angle_min)/angle_increment + 1 by more
     than ``length_tolerance`` (drivers differ by one at the end of a full circle), or
     when no range is finite and within [range_min, range_max].
     """
-    for name in ("angle_min", "angle_max", "angle_increment", "time_increment", "range_min"):
-        if not math.isfinite(getattr(scan, name)):
-            raise ScanRejected(BAD_HEADER, "{} is not finite ({})".format(name, getattr(scan, name)))
+    try:
+        check_scan_header(scan.stamp, len(scan.ranges), scan.angle_min, scan.angle_max, scan.angle_increment,
+                          scan.time_increment, scan.range_min, scan.range_max)
+    except InputRejected as rejected:
+        raise ScanRejected(rejected.reason, str(rejected)) from None
     if scan.angle_increment == 0.0:
         raise ScanRejected(ZERO_INCREMENT, "angle_increment is zero")
     count = len(scan.ranges)

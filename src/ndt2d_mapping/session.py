@@ -13,7 +13,8 @@ import numpy as np
 
 from .mapfile import LoadedMap, load_map, save_map
 from .mapping import Mapper, MappingConfig
-from .occupancy import map_bounds, occupancy_grid_size, render_occupancy, write_map_server
+from .occupancy import map_bounds, occupancy_grid_size, raster_bounds, render_occupancy, write_map_server
+from .validation import MAX_PATH_POINTS, MAX_RASTER_PIXELS, poses_finite
 
 
 class MappingSession:
@@ -26,6 +27,7 @@ class MappingSession:
         self._path: List[tuple] = []
         self.pose: Optional[tuple] = None
         self.loaded_from: Optional[str] = None
+        self.save_notes: List[str] = []     # what the last save had to do (a cropped export)
 
     @classmethod
     def continue_from(cls, path: str, config: MappingConfig, frame_id: str = "odom") -> "MappingSession":
@@ -41,10 +43,16 @@ class MappingSession:
         return self.mapper.grid
 
     def record_pose(self, pose, min_step: float = 0.05) -> None:
-        """Remember the robot's path (x, y, yaw), a point every ``min_step`` m."""
+        """Remember the robot's path (x, y, yaw), a point every ``min_step`` m.  A pose
+        that is not finite is ignored; beyond MAX_PATH_POINTS the path is thinned to
+        every other point (memory and the map file stay bounded)."""
+        if not poses_finite(pose):
+            return
         self.pose = tuple(float(v) for v in pose)
         if not self._path or np.hypot(pose[0] - self._path[-1][0], pose[1] - self._path[-1][1]) >= min_step:
             self._path.append(self.pose)
+            if len(self._path) > MAX_PATH_POINTS:
+                self._path = self._path[::2]
 
     @property
     def path(self) -> np.ndarray:
@@ -80,14 +88,19 @@ class MappingSession:
         return out
 
     def save(self, path: str, png: bool = True, occupancy: bool = True, title: Optional[str] = None,
-             truth=None) -> Dict[str, str]:
-        """Write the map file (atomically), its PNG and a map_server export beside it.
+             truth=None, force: bool = False) -> Dict[str, str]:
+        """Write the map file (checked and atomically: it must load back, and an empty
+        map does not replace one with cells unless ``force``), then its PNG and a
+        map_server export beside it (at most MAX_RASTER_PIXELS pixels: cropped to the
+        robot's path, with a note in :attr:`save_notes`, when the points spread further).
 
-        Returns {"map": …, "png": …, "occupancy_yaml": …, "occupancy_pgm": …}."""
+        Returns {"map": …, "png": …, "occupancy_yaml": …, "occupancy_pgm": …}.  Raises
+        :class:`~ndt2d_mapping.errors.WriteRefused` (nothing written) or OSError."""
         base = os.path.splitext(path)[0]
         written = {"map": path}
         stats = self.statistics()
-        save_map(path, self.grid, self.config, self.frame_id, stats, self.path)
+        self.save_notes: List[str] = []
+        save_map(path, self.grid, self.config, self.frame_id, stats, self.path, force=force)
         cells = self.grid.parameters()
         if png:
             from .viz import save_map_png
@@ -100,7 +113,11 @@ class MappingSession:
                          title=title or os.path.basename(base), subtitle=subtitle, truth=truth)
             written["png"] = base + ".png"
         if occupancy and len(cells):
-            grid = render_occupancy(cells, 0.05, self.config.ellipse_sigma)
+            path_xy = self.path[:, :2] if len(self.path) else None
+            bounds, note = raster_bounds(cells, 0.05, self.config.ellipse_sigma, MAX_RASTER_PIXELS, path_xy)
+            if note:
+                self.save_notes.append("map_server export: " + note)
+            grid = render_occupancy(cells, 0.05, self.config.ellipse_sigma, bounds)
             written["occupancy_pgm"] = write_map_server(grid, base + "_occupancy.yaml")
             written["occupancy_yaml"] = base + "_occupancy.yaml"
         return written

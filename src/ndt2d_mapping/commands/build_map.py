@@ -14,11 +14,12 @@ import sys
 
 import yaml
 
-from ..carmen import LaserGeometry
-from ..errors import ConfigError, LogFormatError
+from ..carmen import NOT_CARMEN, LaserGeometry
+from ..errors import ConfigError, LogFormatError, WriteRefused
 from ..mapping import DEFAULT_PRESET, available_presets, load_preset
 from ..offline import build, count_scans, open_records
 from ..progress import Progress
+from ..validation import printable, shorten
 
 
 def parse_overrides(items):
@@ -68,8 +69,12 @@ def parser() -> argparse.ArgumentParser:
                    help="build from the even scans and score the odd ones (no ground truth needed)")
     p.add_argument("--json", action="store_true",
                    help="print the summary as JSON: input, preset, scans_read, seconds, scans_per_second, "
-                        "skipped_messages, stopped_by, scans_without_pose, files, map (and held_out with --held-out)")
+                        "skipped_messages, stopped_by, scans_without_pose, invalid_records, notes, files, map (and held_out "
+                        "with --held-out)")
     p.add_argument("--no-png", action="store_true", help="do not draw the PNG")
+    p.add_argument("--force", action="store_true",
+                   help="replace the output even when it is not a map of this format, or has cells and the new map "
+                        "has none")
     bag = p.add_argument_group("rosbag input")
     bag.add_argument("--topic", help="LaserScan topic (default: the first one in the bag)")
     bag.add_argument("--odom-topic", help="Odometry topic, used when the bag has no /tf (default: the first one)")
@@ -82,6 +87,32 @@ def parser() -> argparse.ArgumentParser:
                           "pose is the laser's; PARAM robot_frontlaser_offset with --pose odometry, the robot's centre)")
     log.add_argument("--fov", type=float, help="laser field of view [rad] (default: PARAM laser_front_laser_fov, or pi)")
     return p
+
+
+def nothing_mapped(report, session, log, args) -> str:
+    """Why a build produced no cell, from what reading found."""
+    stats = session.mapper.stats
+    parts = ["{} scans read".format(report.scans_read)]
+    if getattr(log, "lines", None) is not None:
+        parts[0] += " from {} lines".format(log.lines)
+    if stats.scans_skipped:
+        parts.append("scans skipped: " + ", ".join("{} {}".format(v, k) for k, v in sorted(stats.scans_skipped.items())))
+    if getattr(log, "no_pose", 0):
+        frames = sorted(getattr(log, "frames", ()))
+        parts.append("{} scans without a pose in the fixed frame {!r} (tf frames in the bag: {})".format(
+            log.no_pose, args.fixed_frame, shorten(", ".join(frames), 200) if frames else "none"))
+    if getattr(log, "invalid", None):
+        parts.append("records skipped as invalid: " + ", ".join("{} {}".format(v, k) for k, v in log.invalid.items()))
+        parts.append("first: " + str(log.first_invalid))
+    skipped = getattr(log, "skipped", {})
+    if skipped:
+        parts.append("other lines / messages: " + ", ".join("{} x{}".format(printable(k, 40), v)
+                                                            for k, v in list(skipped.items())[:10]))
+        if report.scans_read == 0 and set(skipped) <= {NOT_CARMEN}:
+            parts.append("it is neither a CARMEN log nor a rosbag")
+    if getattr(log, "error", None):
+        parts.append("stopped by: " + log.error)
+    return "; ".join(parts)
 
 
 def main(argv=None) -> int:
@@ -114,8 +145,15 @@ def main(argv=None) -> int:
         print("build_map: error: {}".format(error), file=sys.stderr)
         return 2
     output = args.output or default_output(args.input)
+    if not len(session.grid):
+        print("build_map: error: nothing to map in {}: {}; {} left as it was".format(
+            args.input, nothing_mapped(report, session, log, args), output), file=sys.stderr)
+        return 2
     try:
-        written = session.save(output, png=not args.no_png, title=os.path.basename(args.input))
+        written = session.save(output, png=not args.no_png, title=os.path.basename(args.input), force=args.force)
+    except WriteRefused as error:
+        print("build_map: error: {}".format(error), file=sys.stderr)
+        return 2
     except OSError as error:
         print("build_map: error: cannot write {}: {}".format(output, error), file=sys.stderr)
         return 2
@@ -124,6 +162,7 @@ def main(argv=None) -> int:
         "seconds": round(report.seconds, 3), "scans_per_second": round(report.scans_per_second, 1),
         "skipped_messages": dict(getattr(log, "skipped", {})), "stopped_by": getattr(log, "error", None),
         "scans_without_pose": getattr(log, "no_pose", 0), "files": written, "map": session.statistics(),
+        "invalid_records": dict(getattr(log, "invalid", {})), "notes": list(session.save_notes),
     }
     if report.held_out is not None:
         summary["held_out"] = report.held_out.as_dict()
@@ -133,12 +172,19 @@ def main(argv=None) -> int:
         print("read {} scans in {:.2f} s ({:,.0f} scans/s) from {}".format(
             report.scans_read, report.seconds, report.scans_per_second, args.input))
         if summary["skipped_messages"]:
-            print("skipped message types: " + ", ".join("{} x{}".format(k, v) for k, v in summary["skipped_messages"].items()))
+            print("skipped message types: " + ", ".join("{} x{}".format(printable(k, 40), v)
+                                                        for k, v in summary["skipped_messages"].items()))
+        if summary["invalid_records"]:
+            print("records skipped as invalid: " + ", ".join("{} x{}".format(k, v)
+                                                             for k, v in summary["invalid_records"].items())
+                  + " (first: {})".format(getattr(log, "first_invalid", "")))
         if summary["stopped_by"]:
             print("stopped early (--keep-partial): {}".format(summary["stopped_by"]))
         if summary["scans_without_pose"]:
             print("scans without a pose (not mapped): {}".format(summary["scans_without_pose"]))
         print(session.summary())
+        for note in session.save_notes:
+            print("note: " + note)
         if report.held_out is not None:
             h = report.held_out
             print("held-out (odd) scans: {:,} points, {:.1%} inside a cell's {:g}-sigma ellipse, mean NDT score "

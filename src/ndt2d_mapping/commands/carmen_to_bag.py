@@ -11,7 +11,7 @@ import math
 import sys
 
 from ..carmen import LaserGeometry
-from ..errors import LogFormatError
+from ..errors import LogFormatError, WriteRefused
 from ..progress import Progress
 
 
@@ -25,6 +25,7 @@ def main(argv=None) -> int:
                         "odometry, the robot's centre with the laser robot_frontlaser_offset ahead (default: %(default)s)")
     p.add_argument("--fov", type=float, help="laser field of view [rad] (default: PARAM laser_front_laser_fov, or pi)")
     p.add_argument("--keep-partial", action="store_true", help="on a corrupt line, keep what came before it")
+    p.add_argument("--force", action="store_true", help="replace the output even when it is not a rosbag")
     p.add_argument("--laser-topic", default="/laser")
     p.add_argument("--odom-topic", default="/odom")
     p.add_argument("--time-step", type=float,
@@ -43,11 +44,13 @@ def main(argv=None) -> int:
     bar = Progress("converting", None, unit=" messages")
     try:
         log, scans = carmen_to_bag(args.log, args.bag, args.pose, geometry, args.keep_partial, args.laser_topic,
-                                   args.odom_topic, progress=bar.update, time_step=args.time_step)
-    except LogFormatError as error:
+                                   args.odom_topic, progress=bar.update, time_step=args.time_step, force=args.force)
+    except (LogFormatError, WriteRefused) as error:
+        bar.close()
         print("carmen_to_bag: error: {}".format(error), file=sys.stderr)
         return 2
     except OSError as error:
+        bar.close()
         print("carmen_to_bag: error: cannot write {}: {}".format(args.bag, error), file=sys.stderr)
         return 2
     bar.close()
@@ -58,6 +61,9 @@ def main(argv=None) -> int:
             log.synthetic_clock, "were overridden" if args.time_step else "do not increase from message to message"))
     if log.skipped:
         print("skipped message types: " + ", ".join("{} x{}".format(k, v) for k, v in log.skipped.items()))
+    if log.invalid:
+        print("records skipped as invalid: " + ", ".join("{} x{}".format(k, v) for k, v in log.invalid.items())
+              + " (first: {})".format(log.first_invalid))
     if log.error:
         print("stopped early (--keep-partial): {}".format(log.error))
     return 0

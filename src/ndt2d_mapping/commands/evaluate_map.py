@@ -84,7 +84,11 @@ def main(argv=None) -> int:
 
             config = load_preset(args.preset)
             records, _ = open_records(args.log)
-            _, report = build(config, records, args.log, held_out=True)
+            session, report = build(config, records, args.log, held_out=True)
+            if not len(session.grid) or not report.held_out.points:
+                raise LogFormatError("{}: nothing to score: {} scans read, {} cells from the even ones, {} points "
+                                     "in the odd ones".format(args.log, report.scans_read, len(session.grid),
+                                                              report.held_out.points))
             values = report.held_out.as_dict()
             rows, title = HELD_OUT_ROWS, "{} (preset {}): map from the even scans, scored on the odd ones".format(
                 args.log, config.preset)

@@ -4,6 +4,14 @@
   poses from tf (any fixed frame → the scan's frame) or from nav_msgs/Odometry;
 * :func:`carmen_to_bag` - a CARMEN log as a bag with LaserScan, Odometry, /tf and
   /tf_static, to replay with ``rosbag play --clock`` through the data_handle node.
+
+A bag is untrusted input: chunks larger than MAX_CHUNK_BYTES and messages larger than
+MAX_MESSAGE_BYTES are refused before they are decompressed or deserialised; the
+messages used are deserialised with this program's own message classes (refused when
+the bag's definition differs); a message that does not deserialise stops reading with
+its number (``keep_partial``: what came before is kept); scans, transforms and
+odometry that break a rule of :mod:`ndt2d_mapping.validation` are skipped and counted
+in ``BagLog.invalid``.
 """
 from __future__ import annotations
 
@@ -12,9 +20,11 @@ import struct
 from dataclasses import dataclass, field
 from typing import Dict, Iterator, Optional, Tuple
 
+import genpy
 import numpy as np
 import rosbag
 import rospy
+from rospy.numpy_msg import numpy_msg
 from geometry_msgs.msg import TransformStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from sensor_msgs.msg import LaserScan
@@ -22,15 +32,22 @@ from tf2_msgs.msg import TFMessage
 
 from ..carmen import (CarmenLog, CarmenOdom, CarmenScan, LaserGeometry, laser_offset_from_params, laser_pose,
                       read_carmen, timestamps_usable)
-from ..errors import LogFormatError
+from ..errors import ConfigError, InputRejected, LogFormatError
 from ..mapfile import atomic_path
 from ..mapping import compose, ray_poses
 from ..poses import PoseHistory, PoseOutOfRange
+from ..scan import validate_scan
+from ..validation import MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES, MAX_POSE_SAMPLES, ROS_TIME_MAX, shorten
 from . import conversions
 
 LASER_TYPE = "sensor_msgs/LaserScan"
 ODOM_TYPE = "nav_msgs/Odometry"
 TF_TYPE = "tf2_msgs/TFMessage"
+
+
+# The classes the messages used are deserialised with (LaserScan's ranges as a numpy
+# array: 4 bytes a beam rather than a Python float's 24).
+_CLASSES = {LASER_TYPE: numpy_msg(LaserScan), ODOM_TYPE: OdometryMsg, TF_TYPE: TFMessage}
 
 
 @dataclass
@@ -39,27 +56,57 @@ class BagLog:
     no_pose: int = 0
     messages: int = 0
     error: Optional[str] = None
+    invalid: Dict[str, int] = field(default_factory=dict)   # scans / transforms / odometry skipped, by reason
+    first_invalid: Optional[str] = None
+    frames: set = field(default_factory=set)                 # tf frames seen (for messages)
+
+    def reject(self, rejected: InputRejected, where: str) -> None:
+        self.invalid[rejected.reason] = self.invalid.get(rejected.reason, 0) + 1
+        if self.first_invalid is None:
+            self.first_invalid = "{}: {}".format(where, rejected)
+
+
+# What rosbag raises on a file that is not (quite) a bag.
+_BAG_ERRORS = (rosbag.ROSBagException, OSError, ValueError, KeyError, IndexError, TypeError, struct.error,
+               genpy.DeserializationError, UnicodeDecodeError, EOFError, MemoryError)
 
 
 def _open(path: str, keep_partial: bool, log: BagLog) -> rosbag.Bag:
     try:
-        return rosbag.Bag(path, "r")
+        return _checked_chunks(path, rosbag.Bag(path, "r"))
     except rosbag.ROSBagUnindexedException:
         if not keep_partial:
             raise LogFormatError("{}: the bag is not indexed (a recording that was cut off?); run `rosbag reindex "
                                  "{}`, or pass --keep-partial to map what can be read".format(path, path)) from None
-    except (rosbag.ROSBagException, OSError, ValueError, KeyError, struct.error) as exc:
-        raise LogFormatError("{}: not a readable rosbag: {}".format(path, exc)) from None
+    except LogFormatError:
+        raise
+    except _BAG_ERRORS as exc:
+        raise LogFormatError("{}: not a readable rosbag: {}".format(path, shorten(str(exc), 200))) from None
     try:
         bag = rosbag.Bag(path, "r", allow_unindexed=True)
-    except (rosbag.ROSBagException, OSError, ValueError, KeyError, struct.error) as exc:
-        raise LogFormatError("{}: not a readable rosbag: {}".format(path, exc)) from None
+    except _BAG_ERRORS as exc:
+        raise LogFormatError("{}: not a readable rosbag: {}".format(path, shorten(str(exc), 200))) from None
     try:
         chunks = _index_in_memory(bag)
-    except (rosbag.ROSBagException, OSError, ValueError, KeyError, struct.error) as exc:
+        _checked_chunks(path, bag)
+    except LogFormatError:
         bag.close()
-        raise LogFormatError("{}: not a readable rosbag: {}".format(path, exc)) from None
+        raise
+    except _BAG_ERRORS as exc:
+        bag.close()
+        raise LogFormatError("{}: not a readable rosbag: {}".format(path, shorten(str(exc), 200))) from None
     log.error = "{}: not indexed (cut off?); read the {} complete chunk(s)".format(path, chunks)
+    return bag
+
+
+def _checked_chunks(path: str, bag: rosbag.Bag) -> rosbag.Bag:
+    """``bag`` if none of its chunks is larger than MAX_CHUNK_BYTES once decompressed
+    (rosbag decompresses a whole chunk in memory: a small bag could hold a bomb)."""
+    for header in getattr(bag, "_chunk_headers", {}).values():
+        size = max(getattr(header, "uncompressed_size", 0), getattr(header, "compressed_size", 0))
+        if size > MAX_CHUNK_BYTES:
+            bag.close()
+            raise LogFormatError("{}: a chunk of {:,} bytes (at most {:,}): not read".format(path, size, MAX_CHUNK_BYTES))
     return bag
 
 
@@ -94,27 +141,36 @@ def _index_in_memory(bag: rosbag.Bag) -> int:
         return len(getattr(bag, "_chunks", []))
 
 
-def _transform(msg) -> TransformStamped:
-    """A geometry_msgs/TransformStamped copy of one read from a bag (rosbag returns its own
-    generated classes, which tf2 accepts with a warning per field)."""
-    out = TransformStamped()
-    out.header.stamp = rospy.Time(msg.header.stamp.secs, msg.header.stamp.nsecs)
-    out.header.frame_id = msg.header.frame_id
-    out.child_frame_id = msg.child_frame_id
-    t, r = msg.transform.translation, msg.transform.rotation
-    out.transform.translation.x, out.transform.translation.y, out.transform.translation.z = t.x, t.y, t.z
-    out.transform.rotation.x, out.transform.rotation.y, out.transform.rotation.z, out.transform.rotation.w = \
-        r.x, r.y, r.z, r.w
-    return out
-
-
 def _messages(bag: rosbag.Bag, path: str, topics, keep_partial: bool, log: BagLog):
+    """(topic, message, time) of ``topics``, each checked for size and deserialised with
+    this program's class for its type."""
     number = 0
     try:
-        for number, (topic, msg, t) in enumerate(bag.read_messages(topics=topics), 1):
+        for number, (topic, raw, t) in enumerate(bag.read_messages(topics=topics, raw=True), 1):
+            datatype, data, md5sum = raw[0], raw[1], raw[2]
+            cls = _CLASSES.get(datatype)
+            if cls is None:
+                continue
+            if md5sum != cls._md5sum:
+                raise LogFormatError("{}: message {} on {}: a {} of another definition (md5 {}, this program's {})"
+                                     .format(path, number, topic, datatype, shorten(md5sum, 40), cls._md5sum))
+            if len(data) > MAX_MESSAGE_BYTES:
+                raise LogFormatError("{}: message {} on {}: {:,} bytes (at most {:,})".format(
+                    path, number, topic, len(data), MAX_MESSAGE_BYTES))
+            msg = cls()
+            try:
+                msg.deserialize(data)
+            except (genpy.DeserializationError, struct.error, ValueError, TypeError, IndexError, UnicodeDecodeError,
+                    MemoryError) as exc:
+                raise LogFormatError("{}: message {} on {} is corrupt (it does not deserialise as {}: {})".format(
+                    path, number, topic, datatype, shorten(str(exc), 120))) from None
             yield topic, msg, t
-    except (rosbag.ROSBagException, EOFError, OSError, ValueError, struct.error) as exc:
-        message = "{}: corrupt after message {}: {}".format(path, number, exc)
+    except LogFormatError as exc:
+        if not keep_partial:
+            raise
+        log.error = str(exc)
+    except _BAG_ERRORS as exc:
+        message = "{}: corrupt after message {}: {}".format(path, number, shorten(str(exc), 200))
         if not keep_partial:
             raise LogFormatError(message) from None
         log.error = message
@@ -130,9 +186,16 @@ def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str
     import tf2_py
 
     log = log if log is not None else BagLog()
+    try:
+        fixed_frame = conversions.check_frame_id(fixed_frame, "the fixed frame")
+    except InputRejected as rejected:
+        raise ConfigError(str(rejected)) from None
     bag = _open(path, keep_partial, log)
     with bag:
-        info = bag.get_type_and_topic_info()
+        try:
+            info = bag.get_type_and_topic_info()
+        except _BAG_ERRORS as exc:
+            raise LogFormatError("{}: not a readable rosbag: {}".format(path, shorten(str(exc), 200))) from None
         by_type: Dict[str, list] = {}
         for name, topic_info in info.topics.items():
             by_type.setdefault(topic_info.msg_type, []).append(name)
@@ -141,12 +204,12 @@ def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str
         if topic is None:
             if not lasers:
                 raise LogFormatError("{}: no sensor_msgs/LaserScan topic (topics: {}){}".format(
-                    path, ", ".join(sorted(info.topics)) or "none", " - " + log.error if log.error else ""))
+                    path, shorten(", ".join(sorted(info.topics)) or "none", 300), " - " + log.error if log.error else ""))
             topic = lasers[0]
         elif topic not in info.topics or info.topics[topic].msg_type != LASER_TYPE:
             what = "no topic" if topic not in info.topics else "not a LaserScan topic:"
-            raise LogFormatError("{}: {} {!r} (LaserScan topics: {})".format(path, what, topic,
-                                                                             ", ".join(lasers) or "none"))
+            raise LogFormatError("{}: {} {} (LaserScan topics: {})".format(path, what, shorten(topic, 80),
+                                                                           shorten(", ".join(lasers) or "none", 300)))
         odoms = sorted(by_type.get(ODOM_TYPE, []))
         odom_topic = odom_topic or (odoms[0] if odoms else None)
         tf_topics = [t for t in by_type.get(TF_TYPE, []) if t in ("/tf", "/tf_static")]
@@ -161,13 +224,34 @@ def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str
         base_frame = "base_link"
         pose_topics = [t for t in [odom_topic] + tf_topics if t]
         # (read_messages(topics=[]) would read every topic)
-        for name, msg, _ in _messages(bag, path, pose_topics, keep_partial, log) if pose_topics else ():
+        samples = 0
+        for number, (name, msg, _) in enumerate(_messages(bag, path, pose_topics, keep_partial, log)
+                                                if pose_topics else (), 1):
+            if samples >= MAX_POSE_SAMPLES:
+                log.reject(InputRejected("too_many_poses", "more than {:,} transforms and odometry messages: the "
+                                         "rest are not used".format(MAX_POSE_SAMPLES)), "{}: {}".format(path, name))
+                continue
             if name == odom_topic:
-                t, pose, twist = conversions.odometry_from_msg(msg)
+                try:
+                    t, pose, twist = conversions.odometry_from_msg(msg)
+                    child = conversions.check_frame_id(msg.child_frame_id, "child_frame_id") \
+                        if msg.child_frame_id else base_frame
+                except InputRejected as rejected:
+                    log.reject(rejected, "{}: {} message {}".format(path, name, number))
+                    continue
                 history.append(t, pose, twist)
-                base_frame = msg.child_frame_id or base_frame
+                samples += 1
+                base_frame = child
             else:
-                for transform in map(_transform, msg.transforms):
+                for item in msg.transforms[:1000]:
+                    try:
+                        transform = conversions.checked_transform(item)
+                    except InputRejected as rejected:
+                        log.reject(rejected, "{}: {} message {}".format(path, name, number))
+                        continue
+                    if len(log.frames) < 1000:
+                        log.frames.update((transform.header.frame_id, transform.child_frame_id))
+                    samples += 1
                     if name == "/tf_static":
                         buffer.set_transform_static(transform, "bag")
                     else:
@@ -175,8 +259,13 @@ def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str
                         have_tf = True
         # Pass 2: the scans.
         offsets: Dict[Tuple[str, str], Tuple[float, float, float]] = {}
-        for _, msg, _ in _messages(bag, path, [topic], keep_partial, log):
-            scan = conversions.scan_from_msg(msg)
+        for number, (_, msg, _) in enumerate(_messages(bag, path, [topic], keep_partial, log), 1):
+            try:   # checked before any time reaches tf2 (which aborts on a time beyond 32 bits)
+                scan = conversions.scan_from_msg(msg)
+                validate_scan(scan)
+            except InputRejected as rejected:
+                log.reject(rejected, "{}: {} message {}".format(path, topic, number))
+                continue
             try:
                 if have_tf:
                     poses = _tf_poses(buffer, fixed_frame, scan)
@@ -200,7 +289,7 @@ def _static_offset(buffer, base: str, laser: str) -> Tuple[float, float, float]:
         tr = buffer.lookup_transform_core(base, laser, rospy.Time(0)).transform
     except tf2_py.TransformException:
         return (0.0, 0.0, 0.0)
-    return tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation)
+    return tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation)   # (checked on the way in)
 
 
 def _tf_poses(buffer, fixed_frame: str, scan) -> np.ndarray:
@@ -208,14 +297,14 @@ def _tf_poses(buffer, fixed_frame: str, scan) -> np.ndarray:
     times = [scan.stamp] if scan.time_increment == 0 else [scan.stamp, (scan.stamp + last) / 2, last]
     history = PoseHistory()
     for t in times:
-        tr = buffer.lookup_transform_core(fixed_frame, scan.frame_id, rospy.Time.from_sec(t)).transform
+        tr = buffer.lookup_transform_core(fixed_frame, scan.frame_id, conversions.ros_time(t)).transform
         history.append(t, (tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation)))
     return ray_poses(scan, history)
 
 
 def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometry: Optional[LaserGeometry] = None,
                   keep_partial: bool = False, laser_topic: str = "/laser", odom_topic: str = "/odom",
-                  progress=None, time_step: Optional[float] = None) -> Tuple[CarmenLog, int]:
+                  progress=None, time_step: Optional[float] = None, force: bool = False) -> Tuple[CarmenLog, int]:
     """Write a CARMEN log as a rosbag: ``laser_topic`` (LaserScan, frame ``laser``),
     ``odom_topic`` (Odometry odom → base_footprint, from the ODOM lines), /tf
     odom → base_footprint at each scan and a latched /tf_static base_footprint → laser
@@ -225,9 +314,11 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
     maps with (see :func:`~ndt2d_mapping.carmen.laser_pose`): with ``pose='corrected'``
     FLASER's logged pose, which is the laser's (base_footprint is that pose moved back by
     the offset); with ``pose='odometry'`` the scan's odometry pose, the robot's centre,
-    as base_footprint.  The bag is written beside ``bag_path`` and renamed over it when
-    complete, so a failed conversion leaves no partial bag.  Returns what reading found
-    and the number of scans.
+    as base_footprint.  The bag is written beside ``bag_path``, checked (it opens and
+    holds every message written) and renamed over it when complete, so a failed
+    conversion leaves no partial bag; a log with no usable scan raises LogFormatError,
+    and a file at ``bag_path`` that is not a rosbag is not replaced unless ``force``
+    (WriteRefused).  Returns what reading found and the number of scans.
 
     Message times: the log's timestamps, unless they cannot serve as a clock (see
     :func:`~ndt2d_mapping.carmen.timestamps_usable`) or ``time_step`` is given: then
@@ -246,10 +337,28 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
     def stamp_of(raw: float) -> float:
         if time_step is None:
             return raw
-        clock["t"] = (raw if raw > 0 else 1.0) if clock["t"] is None else clock["t"] + time_step
+        if clock["t"] is None:   # the log's first time, if a clock can run from it for years
+            clock["t"] = raw if 0 < raw < ROS_TIME_MAX / 2 else 1.0
+        else:
+            clock["t"] += time_step
         return clock["t"]
 
-    with atomic_path(bag_path) as temporary:
+    written = {"messages": 0}
+
+    def check(temporary: str) -> int:
+        with rosbag.Bag(temporary, "r") as bag:
+            count = bag.get_message_count()
+        if count != written["messages"]:
+            raise ValueError("the bag holds {} messages of the {} written".format(count, written["messages"]))
+        return count
+
+    def refuse(target: str, _count) -> Optional[str]:
+        with open(target, "rb") as stream:
+            if not stream.read(13).startswith(b"#ROSBAG V2.0"):
+                return "it is not a rosbag; give another path, remove it or force"
+        return None
+
+    with atomic_path(bag_path, check=check, refuse=refuse, force=force) as temporary:
         with rosbag.Bag(temporary, "w") as bag:
             static_written = False
             for record in read_carmen(log_path, geometry, keep_partial, log):
@@ -257,7 +366,11 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
                 if progress is not None and count % 200 == 0:
                     progress(count)
                 if isinstance(record, CarmenOdom):
-                    stamp = rospy.Time.from_sec(stamp_of(record.stamp))
+                    try:
+                        stamp = conversions.ros_time(stamp_of(record.stamp), "ODOM timestamp")
+                    except InputRejected as rejected:
+                        log.reject(rejected, log_path, record.line)
+                        continue
                     msg = OdometryMsg()
                     msg.header.stamp = stamp
                     msg.header.frame_id = "odom"
@@ -266,12 +379,17 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
                     msg.pose.pose.orientation = conversions.yaw_to_quaternion(record.pose[2])
                     msg.twist.twist.linear.x, msg.twist.twist.angular.z = record.linear, record.angular
                     bag.write(odom_topic, msg, stamp)
+                    written["messages"] += 1
                     continue
                 if not isinstance(record, CarmenScan):
                     continue
                 scan = record.scan
                 scan.stamp = stamp_of(scan.stamp)
-                stamp = rospy.Time.from_sec(scan.stamp)
+                try:
+                    stamp = conversions.ros_time(scan.stamp, "FLASER timestamp")
+                except InputRejected as rejected:
+                    log.reject(rejected, log_path, record.line)
+                    continue
                 mounting = laser_offset_from_params(log.params)
                 if not static_written:
                     static = conversions.transform_msg(scan.stamp, "base_footprint", "laser", (mounting, 0.0, 0.0))
@@ -279,6 +397,7 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
                     header = {"topic": "/tf_static", "type": TFMessage._type, "md5sum": TFMessage._md5sum,
                               "message_definition": TFMessage._full_text, "latching": "1"}
                     bag.write("/tf_static", TFMessage([static]), stamp, connection_header=header)
+                    written["messages"] += 1
                     static_written = True
                 # base_footprint = the laser pose moved back by the mounting offset.
                 robot = compose(laser_pose(record, pose, log.params), (-mounting, 0.0, 0.0))
@@ -292,5 +411,16 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
                 msg.range_min, msg.range_max = scan.range_min, scan.range_max
                 msg.ranges = [float(r) for r in scan.ranges]
                 bag.write(laser_topic, msg, stamp)
+                written["messages"] += 2
                 scans += 1
+        if not scans:
+            raise LogFormatError("{}: no FLASER scan could be converted ({} lines{}{}){}".format(
+                log_path, log.lines, _what_was_read(log), "" if not log.first_invalid else "; " + log.first_invalid,
+                "; stopped by: " + log.error if log.error else ""))
     return log, scans
+
+
+def _what_was_read(log: CarmenLog) -> str:
+    parts = ["{} {}".format(v, k) for k, v in sorted(log.skipped.items())]
+    parts += ["{} skipped as {}".format(v, k) for k, v in sorted(log.invalid.items())]
+    return ": " + ", ".join(parts) if parts else ""
