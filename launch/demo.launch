@@ -1,4 +1,7 @@
 <launch>
+  <!-- Nodes on loopback only unless ROS_IP or ROS_HOSTNAME is set (ROS 1 has no authentication;
+       README, Security).  ROS_HOSTNAME, when set, takes precedence over this ROS_IP. -->
+  <env name="ROS_IP" value="$(optenv ROS_IP 127.0.0.1)"/>
   <!-- Simulation + mapping + a route driver: maps a world with no keyboard.
        Ends when the route is finished; the map is then saved to maps/<world>.yaml. -->
   <arg name="world" default="willow_garage"/>

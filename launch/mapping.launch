@@ -1,4 +1,7 @@
 <launch>
+  <!-- Nodes on loopback only unless ROS_IP or ROS_HOSTNAME is set (ROS 1 has no authentication;
+       README, Security).  ROS_HOSTNAME, when set, takes precedence over this ROS_IP. -->
+  <env name="ROS_IP" value="$(optenv ROS_IP 127.0.0.1)"/>
   <!-- The mapping half: the data_handle node (NDT map from /laser and /odom).
        Start it separately from sim.launch, so it can be restarted alone. -->
   <!-- A preset of config/presets (default, thesis_unconstrained, thesis_constrained,
@@ -15,9 +18,11 @@
   <arg name="use_sim_time" default="true"/>
   <!-- Also start RViz with config/ndt2d_mapping.rviz (robot, laser, ellipses, /map); needs the rviz package -->
   <arg name="rviz" default="false"/>
+  <!-- screen: the node's output in this terminal; log: in $ROS_HOME/log (as roslaunch's output="log") -->
+  <arg name="output" default="screen"/>
 
   <param name="/use_sim_time" value="$(arg use_sim_time)"/>
-  <node pkg="ndt2d_mapping" type="data_handle" name="data_handle" output="screen" required="true">
+  <node pkg="ndt2d_mapping" type="data_handle" name="data_handle" output="$(arg output)" required="true">
     <param name="preset" value="$(arg preset)"/>
     <param name="pose_source" value="$(arg pose_source)" if="$(eval pose_source != '')"/>
     <param name="show_window" value="$(arg show_window)"/>

@@ -1,4 +1,7 @@
 <launch>
+  <!-- Nodes on loopback only unless ROS_IP or ROS_HOSTNAME is set (ROS 1 has no authentication;
+       README, Security).  ROS_HOSTNAME, when set, takes precedence over this ROS_IP. -->
+  <env name="ROS_IP" value="$(optenv ROS_IP 127.0.0.1)"/>
   <!-- The simulation half: PyBullet simulator (in place of Gazebo) + robot_state_publisher.
        Start the mapping separately (mapping.launch), so either can be restarted alone. -->
   <!-- A shipped world (obstacles, rooms, willow_garage), an SDF .world path, or a map_server .yaml -->

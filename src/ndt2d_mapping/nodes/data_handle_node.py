@@ -14,6 +14,12 @@ Publishes ``~markers`` (visualization_msgs/MarkerArray: an ellipse per cell, onl
 changed cells re-sent), ``/map`` (nav_msgs/OccupancyGrid from the NDT map) and
 ``/diagnostics`` (cells, points, scans used and skipped by reason, processing time).
 Service ``~save_map`` (std_srvs/Trigger).  The map is saved on shutdown.
+
+Every message is untrusted (README, "Security"): scans, odometry and transforms pass
+the rules of :mod:`ndt2d_mapping.validation` (through ``conversions``) or are skipped
+and counted; the scan queue is bounded (the oldest dropped and counted); warnings are
+throttled; ``save_path`` is checked at start, and a map that cannot be written there
+goes to a fallback folder named in the log.
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ import time
 from typing import Optional
 
 import numpy as np
+import rospkg
 import rospy
 import tf2_ros
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -33,17 +40,26 @@ from nav_msgs.msg import OccupancyGrid as OccupancyGridMsg
 from nav_msgs.msg import Odometry as OdometryMsg
 from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Trigger, TriggerResponse
+from rospy.numpy_msg import numpy_msg
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ..errors import ConfigError, MapFileError
+from ..errors import ConfigError, InputRejected, MapFileError, WriteRefused
 from ..mapping import DEFAULT_PRESET, NO_POSE, load_preset, ray_poses
 from ..ndt import NDTConfig
 from ..poses import PoseHistory, PoseOutOfRange
-from ..scan import ScanRejected, validate_scan
+from ..safe_write import fallback_path, target_problem
+from ..scan import validate_scan
 from ..session import MappingSession
-from ..occupancy import render_occupancy
+from ..mapfile import refuse_replacing_map
+from ..occupancy import raster_bounds, render_occupancy
+from ..validation import (DROPPED, MAX_BEAMS, MAX_MAP_MESSAGE_PIXELS, MAX_QUEUED_SCANS, TOO_MANY_BEAMS,
+                          check_stamp_window, printable)
 from . import conversions
 from .conversions import quaternion_to_yaw
+from .tf_input import CheckedTransformListener
+
+TF_CACHE_TIME = 30.0        # s of transforms the tf buffer keeps
+MAX_MARKERS_PER_MESSAGE = 10_000
 
 _MAPPING_KEYS = set(NDTConfig.__dataclass_fields__) | {
     "pose_source", "gating", "gating_linear_speed", "gating_angular_speed", "ellipse_sigma", "max_range"}
@@ -73,13 +89,20 @@ class OdometryHandler:
         self.history = PoseHistory(max_age=10.0)
         self.max_jump = max_jump
         self.jumps = 0
+        self.rejected = 0
         self.frame_id = None
         self._lock = threading.Lock()
         self._last = None
         rospy.Subscriber(topic, OdometryMsg, self._on_odom, queue_size=200)
 
     def _on_odom(self, msg: OdometryMsg):
-        t, pose, twist = conversions.odometry_from_msg(msg)
+        try:
+            t, pose, twist = conversions.odometry_from_msg(msg)
+        except InputRejected as rejected:
+            with self._lock:
+                self.rejected += 1
+            rospy.logwarn_throttle(5.0, "ignoring /odom messages: {} ({} so far)".format(rejected, self.rejected))
+            return
         with self._lock:
             self.frame_id = msg.header.frame_id
             if self._last is not None:
@@ -103,26 +126,48 @@ class OdometryHandler:
 
 
 class LaserHandler:
-    """/laser: queues every scan for the worker; learns the beam geometry from the messages."""
+    """/laser: queues scans for the worker (at most ``max_queue`` of them: when the
+    mapper falls behind, the oldest is dropped and counted); learns the beam geometry
+    from the messages.  Ranges arrive as numpy arrays (numpy_msg: 4 bytes a beam)."""
 
-    def __init__(self, topic: str = "laser"):
+    def __init__(self, topic: str = "laser", max_queue: int = MAX_QUEUED_SCANS):
         self.queue = collections.deque()
+        self.capacity = max_queue
         self.event = threading.Event()
         self.max_queue = 0
+        self.dropped = 0
+        self.too_large = 0
         self.beams = None
         self.angle_span = None
-        rospy.Subscriber(topic, LaserScan, self._on_scan, queue_size=1000, buff_size=1 << 24)
+        self._lock = threading.Lock()
+        rospy.Subscriber(topic, numpy_msg(LaserScan), self._on_scan, queue_size=100, buff_size=1 << 24)
 
     def _on_scan(self, msg: LaserScan):
+        if len(msg.ranges) > MAX_BEAMS:   # not queued: memory stays bounded
+            self.too_large += 1
+            rospy.logwarn_throttle(5.0, "ignoring scans of more than {} beams ({}; {} so far)".format(
+                MAX_BEAMS, len(msg.ranges), self.too_large))
+            return
         if self.beams != len(msg.ranges):
             self.beams = len(msg.ranges)
             self.angle_span = msg.angle_increment * self.beams
-            rospy.loginfo("laser {!r}: {} beams, {:.1f} deg from {:.1f} deg, {} s per ray".format(
-                msg.header.frame_id, self.beams, math.degrees(self.angle_span), math.degrees(msg.angle_min),
-                msg.time_increment))
-        self.queue.append(msg)
-        self.max_queue = max(self.max_queue, len(self.queue))
+            rospy.loginfo_throttle(10.0, "laser {}: {} beams, {:.1f} deg from {:.1f} deg, {} s per ray".format(
+                printable(msg.header.frame_id, 60), self.beams, math.degrees(self.angle_span),
+                math.degrees(msg.angle_min), msg.time_increment))
+        with self._lock:
+            if len(self.queue) >= self.capacity:
+                self.queue.popleft()
+                self.dropped += 1
+                rospy.logwarn_throttle(5.0, "the mapper is {} scans behind: dropping the oldest ({} so far)".format(
+                    self.capacity, self.dropped))
+            self.queue.append(msg)
+            self.max_queue = max(self.max_queue, len(self.queue))
         self.event.set()
+
+    def pop(self):
+        """The oldest queued scan, or None."""
+        with self._lock:
+            return self.queue.popleft() if self.queue else None
 
 
 class Robot:
@@ -134,8 +179,8 @@ class Robot:
         self.config = session.config
         self.map_frame = params["map_frame"]
         self.lock = threading.Lock()     # guards the session's grid against the readers
-        self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(30.0))
-        self.tf_listener = tf2_ros.TransformListener(self.tf_buffer)
+        self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(TF_CACHE_TIME))
+        self.tf_listener = CheckedTransformListener(self.tf_buffer)
         self.odometry = OdometryHandler(params["max_odom_jump"])
         self.laser = LaserHandler()
         self.markers_pub = rospy.Publisher("~markers", MarkerArray, queue_size=2, latch=True)
@@ -147,6 +192,17 @@ class Robot:
         self._pending_markers = set()
         self.last_pose = None
         self.save_path = params["map_file"] or params["save_path"]
+        self.requested_save_path = self.save_path
+        problem = save_path_problem(self.save_path)
+        if problem:
+            fallback = fallback_save_path(self.save_path)
+            if fallback is None:
+                rospy.logerr("the map cannot be saved to {}: {}; nor to a fallback folder ({}): ~save_map and the "
+                             "save on shutdown will fail".format(self.save_path, problem, ", ".join(fallback_folders())))
+            else:
+                rospy.logwarn("the map cannot be saved to {}: {}; it will be saved to {} instead".format(
+                    self.save_path, problem, fallback))
+                self.save_path = fallback
 
     # ------------------------------------------------------------------ poses
     def _laser_offset(self, scan_frame: str, base_frame: str):
@@ -162,11 +218,16 @@ class Robot:
         """Laser pose per ray from tf at the first, middle and last ray's times,
         interpolated between them (the sweep lasts a tenth of a second)."""
         timeout = rospy.Duration(self.params["transform_timeout"])
+        if not self.tf_buffer._frameExists(scan.frame_id):   # waiting for a frame tf never heard of is wasted
+            raise PoseOutOfRange("tf knows no frame {}".format(printable(scan.frame_id, 60)))
         last = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
+        # No transform can come for a time long gone from tf's cache, or far ahead of the clock.
+        check_stamp_window(min(scan.stamp, last), max(scan.stamp, last), rospy.Time.now().to_sec(),
+                           TF_CACHE_TIME, 10.0 + self.params["transform_timeout"])
         times = [scan.stamp] if scan.time_increment == 0 else [scan.stamp, (scan.stamp + last) / 2, last]
         history = PoseHistory()
         for t in times:
-            tf = self.tf_buffer.lookup_transform(self.map_frame, scan.frame_id, rospy.Time.from_sec(t), timeout)
+            tf = self.tf_buffer.lookup_transform(self.map_frame, scan.frame_id, conversions.ros_time(t), timeout)
             tr = tf.transform
             history.append(t, (tr.translation.x, tr.translation.y, quaternion_to_yaw(tr.rotation)))
         return ray_poses(scan, history)
@@ -183,25 +244,30 @@ class Robot:
 
     # ------------------------------------------------------------------ the pipeline
     def process(self, msg: LaserScan) -> Optional[str]:
-        scan = conversions.scan_from_msg(msg)
         mapper = self.session.mapper
         try:
-            validate_scan(scan)
-        except ScanRejected as rejected:
+            scan = conversions.scan_from_msg(msg)
+            validate_scan(scan)   # before any of its times reaches tf2 or rospy.Time
+        except InputRejected as rejected:
             with self.lock:
                 mapper.skip(rejected.reason)
-            rospy.logwarn_throttle(5.0, "skipping a scan at t={:.2f}: {}".format(scan.stamp, rejected))
+            rospy.logwarn_throttle(5.0, "skipping a scan at t={:.2f}: {}".format(msg.header.stamp.to_sec(), rejected))
             return rejected.reason
         try:
             if self.config.pose_source == "tf":
                 poses = self._poses_from_tf(scan)
             else:
                 poses = self._pose_from_odometry(scan)
+        except InputRejected as rejected:
+            with self.lock:
+                mapper.skip(rejected.reason)
+            rospy.logwarn_throttle(5.0, "skipping a scan of {}: {}".format(printable(scan.frame_id, 60), rejected))
+            return rejected.reason
         except (tf2_ros.TransformException, PoseOutOfRange) as error:
             with self.lock:
                 mapper.skip(NO_POSE)
-            rospy.logwarn_throttle(5.0, "skipping a scan at t={:.2f}: no pose of {!r} in {!r}: {}".format(
-                scan.stamp, scan.frame_id, self.map_frame, error))
+            rospy.logwarn_throttle(5.0, "skipping a scan at t={:.2f}: no pose of {} in {!r}: {}".format(
+                scan.stamp, printable(scan.frame_id, 60), self.map_frame, error))
             return NO_POSE
         last_time = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
         motion = self.odometry.max_speeds(scan.stamp, max(last_time, scan.stamp)) if self.config.gating != "none" else None
@@ -222,25 +288,25 @@ class Robot:
 
     def work(self):
         """Drain the laser queue until shutdown (runs in its own thread)."""
-        queue = self.laser.queue
         while not rospy.is_shutdown():
-            if not queue:
+            msg = self.laser.pop()
+            if msg is None:
                 self.laser.event.wait(0.1)
                 self.laser.event.clear()
                 continue
-            msg = queue.popleft()
             try:
                 self.process(msg)
             except Exception as error:  # noqa: BLE001 - a bad scan must not kill the mapper
-                rospy.logerr("error while mapping a scan (it is skipped): {!r}".format(error))
+                rospy.logerr_throttle(5.0, "error while mapping a scan (it is skipped): {}".format(
+                    printable(repr(error), 300)))
                 with self.lock:
                     self.session.mapper.skip("error")
 
     # ------------------------------------------------------------------ outputs
     def publish_markers(self):
         with self.lock:
-            slots = np.array(sorted(self._pending_markers), dtype=np.int64)
-            self._pending_markers.clear()
+            slots = np.array(sorted(self._pending_markers), dtype=np.int64)[:MAX_MARKERS_PER_MESSAGE]
+            self._pending_markers.difference_update(slots.tolist())   # the rest in the next message
             if not len(slots):
                 return
             drawn = slots[np.isin(slots, self.session.grid.parametrised_slots())]
@@ -270,9 +336,15 @@ class Robot:
                 return
             self._map_dirty = False
             cells = self.session.grid.parameters()
+            path = self.session.path
         if not len(cells):
             return
-        grid = render_occupancy(cells, self.params["map_resolution"], self.config.ellipse_sigma)
+        resolution = self.params["map_resolution"]
+        bounds, note = raster_bounds(cells, resolution, self.config.ellipse_sigma, MAX_MAP_MESSAGE_PIXELS,
+                                     path[:, :2] if len(path) else None)
+        if note:
+            rospy.logwarn_throttle(60.0, "/map: " + note)
+        grid = render_occupancy(cells, resolution, self.config.ellipse_sigma, bounds)
         msg = OccupancyGridMsg()
         msg.header.stamp = rospy.Time.now()
         msg.header.frame_id = self.map_frame
@@ -293,7 +365,9 @@ class Robot:
             "cells": stats["cells"], "cells_drawn": stats["cells_drawn"], "points": stats["points"],
             "scans_received": stats["scans_received"], "scans_used": stats["scans_used"],
             "mean_processing_ms": round(stats["mean_processing_ms"], 4), "queue_length": len(self.laser.queue),
-            "max_queue_length": self.laser.max_queue, "odometry_jumps": self.odometry.jumps,
+            "max_queue_length": self.laser.max_queue, "scans_dropped": self.laser.dropped,
+            "scans_too_large": self.laser.too_large, "odometry_jumps": self.odometry.jumps,
+            "odometry_rejected": self.odometry.rejected, "transforms_rejected": self.tf_listener.rejected,
             "points_refused": stats["points_refused"], "map_bytes": stats["map_bytes"],
         }
         for reason, count in stats["scans_skipped"].items():
@@ -308,14 +382,31 @@ class Robot:
         path = path or self.save_path
         with self.lock:
             written = self.session.save(path)
+            notes = list(self.session.save_notes)
+        for note in notes:
+            rospy.logwarn(note)
         return written
+
+    def save_or_fall_back(self):
+        """Save to ``save_path``; if that fails, to a fallback folder.  Returns (written,
+        the error at save_path or None); raises when neither could be written."""
+        try:
+            return self.save(), None
+        except (OSError, ValueError) as error:
+            fallback = fallback_save_path(self.save_path)
+            if fallback is None:
+                raise
+            return self.save(fallback), error
 
     def _on_save(self, _req):
         try:
-            written = self.save()
+            written, error = self.save_or_fall_back()
         except (OSError, ValueError) as error:
             return TriggerResponse(success=False, message="could not save the map: {}".format(error))
         rospy.loginfo("map saved: {}".format(", ".join(written.values())))
+        if error is not None:
+            return TriggerResponse(success=False, message="could not save the map to {}: {}; saved it to {} "
+                                                          "instead".format(self.save_path, error, written["map"]))
         return TriggerResponse(success=True, message=written["map"])
 
 
@@ -345,6 +436,35 @@ def read_params():
     for key in ("map_file", "save_path"):
         node[key] = os.path.abspath(os.path.expanduser(str(node[key]))) if node[key] else ""
     return config, node
+
+
+def fallback_folders():
+    """Where a map goes when save_path cannot be written: $ROS_HOME/ndt2d_mapping, then
+    the temporary folder."""
+    import tempfile
+
+    return [os.path.join(rospkg.get_ros_home(), "ndt2d_mapping"),
+            os.path.join(tempfile.gettempdir(), "ndt2d_mapping-{}".format(os.getuid()))]
+
+
+def save_path_problem(path: str) -> Optional[str]:
+    """Why a map cannot be saved to ``path`` (None if it can): the folder or file cannot
+    be written, or the file there is not one a map may replace."""
+    problem = target_problem(path)
+    if problem is None and os.path.lexists(path):
+        reason = refuse_replacing_map(path, None)
+        if reason:
+            problem = "{} is there and {}".format(path, reason)
+    return problem
+
+
+def fallback_save_path(path: str) -> Optional[str]:
+    """A path in :func:`fallback_folders` with ``path``'s name that a map can be saved to."""
+    for folder in fallback_folders():
+        candidate = fallback_path(path, [folder])
+        if candidate is not None and save_path_problem(candidate) is None:
+            return candidate
+    return None
 
 
 def _every(period: float):
@@ -431,8 +551,12 @@ def main():
         worker.join(timeout=2.0)
         if params["save_on_shutdown"] and len(session.grid):
             try:
-                written = robot.save()
+                written, error = robot.save_or_fall_back()
+                if error is not None:
+                    print("[data_handle] could not save the map to {}: {}".format(robot.save_path, error),
+                          file=sys.stderr, flush=True)
                 print("[data_handle] map saved on shutdown: {}".format(", ".join(written.values())), flush=True)
                 print("[data_handle] " + session.summary().replace("\n", "\n[data_handle] "), flush=True)
             except (OSError, ValueError) as error:
                 print("[data_handle] could not save the map on shutdown: {}".format(error), file=sys.stderr)
+                sys.exit(1)
