@@ -9,7 +9,8 @@
 #     (gtsam, without its declared dependencies) and xacro when the system has none.
 #  3. A catkin workspace in .build/ws whose src/ links this repository, built with
 #     catkin_make under the venv's python.
-#  4. .build/env.sh, which every make target sources: ROS, workspace, venv first on PATH.
+#  4. .build/env.sh, which every make target sources: ROS, workspace, venv first on PATH,
+#     and ROS_IP=127.0.0.1 unless ROS_IP or ROS_HOSTNAME is set (nodes on loopback only).
 set -euo pipefail
 
 ROOT=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -128,5 +129,8 @@ ${ROS_SETUP:+. $ROS_SETUP}
 export PATH="$ROOT/scripts:$VENV/bin:\$PATH"   # the package's commands, then the venv's python
 export ROS_HOME="\${ROS_HOME:-$BUILD/ros_home}"
 export PYTHONDONTWRITEBYTECODE=1
+# ROS 1 has no authentication: without ROS_IP or ROS_HOSTNAME every node (and roscore)
+# listens on all interfaces.  Loopback only, unless you chose an address (README, Security).
+if [ -z "\${ROS_IP:-}" ] && [ -z "\${ROS_HOSTNAME:-}" ]; then export ROS_IP=127.0.0.1; fi
 ENV
 say "ready: source .build/env.sh to use the package from a shell"
