@@ -1,0 +1,315 @@
+#!/usr/bin/env python3
+"""rostest node (hostile.test): hostile messages never kill the data_handle node, never
+destroy its map, and the node listens on loopback only.  The test publishes the laser,
+odometry and tf itself (wall time) and reads the node's /diagnostics."""
+import glob
+import math
+import os
+import sys
+import threading
+import time
+import unittest
+import xmlrpc.client
+
+import rosgraph
+import rosnode
+import rospy
+import rostest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TransformStamped
+from nav_msgs.msg import OccupancyGrid, Odometry
+from sensor_msgs.msg import LaserScan
+from std_srvs.srv import Trigger
+from tf2_msgs.msg import TFMessage
+
+from ndt2d_mapping.mapfile import load_map
+
+MAIN = "/data_handle"
+SECOND = "/unwritable/data_handle"
+BEAMS = 360
+
+
+def room_ranges(half=3.0, beams=BEAMS):
+    """Ranges from the room's centre to the walls of a square room |x|, |y| <= half."""
+    out = []
+    for i in range(beams):
+        a = -math.pi + 2 * math.pi * i / beams
+        c, s = abs(math.cos(a)), abs(math.sin(a))
+        out.append(min(half / c if c > 1e-9 else 1e9, half / s if s > 1e-9 else 1e9))
+    return out
+
+
+def scan(frame="laser", stamp=None, time_increment=1e-4, ranges=None, beams=BEAMS):
+    msg = LaserScan()
+    msg.header.stamp = stamp if stamp is not None else rospy.Time.now()
+    msg.header.frame_id = frame
+    msg.angle_min, msg.angle_increment = -math.pi, 2 * math.pi / beams
+    msg.angle_max = msg.angle_min + msg.angle_increment * (beams - 1)
+    msg.time_increment = time_increment
+    msg.scan_time = 0.1
+    msg.range_min, msg.range_max = 0.1, 2500.0
+    msg.ranges = ranges if ranges is not None else room_ranges(beams=beams)
+    return msg
+
+
+def transform(parent, child, x=0.0):
+    tf = TransformStamped()
+    tf.header.stamp = rospy.Time.now()
+    tf.header.frame_id, tf.child_frame_id = parent, child
+    tf.transform.translation.x = x
+    tf.transform.rotation.w = 1.0
+    return tf
+
+
+def odometry(x=0.0, value=None):
+    msg = Odometry()
+    msg.header.stamp = rospy.Time.now()
+    msg.header.frame_id, msg.child_frame_id = "odom", "base_footprint"
+    msg.pose.pose.position.x = x if value is None else value
+    msg.pose.pose.orientation.w = 1.0 if value is None else value
+    msg.twist.twist.linear.x = 0.0 if value is None else value
+    return msg
+
+
+def node_pid(name):
+    uri = rosnode.get_api_uri(rosgraph.Master("/hostile_integration"), name)
+    return xmlrpc.client.ServerProxy(uri).getPid("/hostile_integration")[2], uri
+
+
+def peak_rss(pid):
+    with open("/proc/{}/status".format(pid)) as stream:
+        for line in stream:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+def log_lines(node="data_handle", exclude="unwritable"):
+    """Lines the node has written to its log files (output="log") so far."""
+    total = 0
+    for path in glob.glob(os.path.join(os.environ.get("ROS_HOME", os.path.expanduser("~/.ros")), "log", "**",
+                                       "*{}*.log".format(node)), recursive=True):
+        if exclude in os.path.basename(path):
+            continue
+        with open(path, "rb") as stream:
+            total += stream.read().count(b"\n")
+    return total
+
+
+class HostileIntegration(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        rospy.init_node("hostile_integration")
+        cls.lock = threading.Lock()
+        cls.diagnostics = {}
+        cls.grid = None
+        rospy.Subscriber("/diagnostics", DiagnosticArray, cls._on_diagnostics, callback_args=MAIN, queue_size=20)
+        rospy.Subscriber("/unwritable/diagnostics", DiagnosticArray, cls._on_diagnostics, callback_args=SECOND,
+                         queue_size=20)
+        rospy.Subscriber("/map", OccupancyGrid, cls._on_map, queue_size=2, buff_size=1 << 26)
+        cls.laser = rospy.Publisher("/laser", LaserScan, queue_size=500)
+        cls.second_laser = rospy.Publisher("/unwritable/laser", LaserScan, queue_size=100)
+        cls.second_odom = rospy.Publisher("/unwritable/odom", Odometry, queue_size=200)
+        cls.tf_static = rospy.Publisher("/tf_static", TFMessage, queue_size=2, latch=True)
+        cls.tf_static.publish(TFMessage([transform("odom", "base_footprint"),
+                                         transform("base_footprint", "laser", 0.1)]))
+        for name in (MAIN, SECOND):
+            deadline = time.time() + 60
+            while time.time() < deadline and cls.value(name, "cells") is None:
+                time.sleep(0.2)
+        cls.wait_subscribers(cls.laser)
+        cls.wait_subscribers(cls.second_laser)
+        cls.wait_subscribers(cls.second_odom)
+
+    @staticmethod
+    def wait_subscribers(publisher, timeout=30.0):
+        deadline = time.time() + timeout
+        while publisher.get_num_connections() == 0 and time.time() < deadline:
+            time.sleep(0.1)
+
+    @classmethod
+    def _on_diagnostics(cls, msg, name):
+        for status in msg.status:
+            if status.name.startswith("data_handle"):
+                with cls.lock:
+                    cls.diagnostics[name] = {kv.key: kv.value for kv in status.values}
+
+    @classmethod
+    def _on_map(cls, msg):
+        with cls.lock:
+            cls.grid = msg
+
+    @classmethod
+    def value(cls, name, key, default=None):
+        with cls.lock:
+            return int(float(cls.diagnostics.get(name, {}).get(key, default))) \
+                if key in cls.diagnostics.get(name, {}) else default
+
+    def wait_for(self, name, key, at_least, timeout=30.0):
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            if (self.value(name, key, 0) or 0) >= at_least:
+                return self.value(name, key)
+            time.sleep(0.1)
+        self.fail("{} {} stayed at {} (expected >= {}); diagnostics: {}".format(
+            name, key, self.value(name, key), at_least, self.diagnostics.get(name)))
+
+    def good_scans(self, count, rate=20.0, publisher=None):
+        publisher = publisher or self.laser
+        for _ in range(count):
+            publisher.publish(scan())
+            time.sleep(1.0 / rate)
+
+    # ------------------------------------------------------------------ the cases
+    def test_1_good_scans_are_mapped(self):
+        self.good_scans(20)
+        self.wait_for(MAIN, "scans_used", 15)
+        self.wait_for(MAIN, "cells", 20)
+
+    def test_2_hostile_scans_are_skipped_and_the_node_lives(self):
+        """time_increment ±1e9 (tf2 aborted on it), NaN, a stamp 10^6 s ahead, a 1 KB
+        frame id, 200,000 beams: each skipped and counted, the node goes on mapping."""
+        pid, _ = node_pid(MAIN)
+        used = self.wait_for(MAIN, "scans_used", 1)
+        now = rospy.Time.now()
+        self.laser.publish(scan(time_increment=1e9))
+        self.laser.publish(scan(time_increment=-1e9))
+        self.laser.publish(scan(time_increment=float("nan")))
+        self.laser.publish(scan(stamp=rospy.Time(now.secs + 1000000, 0)))
+        self.laser.publish(scan(frame="x" * 1024))
+        self.laser.publish(scan(beams=200000, ranges=[1.0] * 200000))
+        self.good_scans(10)
+        self.wait_for(MAIN, "scans_skipped/bad_time", 3)    # ±1e9 s sweeps, 10^6 s ahead (NaN: bad_header)
+        self.wait_for(MAIN, "scans_skipped/bad_header", 1)
+        self.wait_for(MAIN, "scans_skipped/bad_frame_id", 1)
+        self.wait_for(MAIN, "scans_too_large", 1)
+        self.wait_for(MAIN, "scans_used", used + 8)
+        self.assertEqual(node_pid(MAIN)[0], pid, "data_handle was restarted or replaced")
+
+    def test_3_nan_odometry_is_skipped_and_the_saved_map_loads(self):
+        """One second of NaN /odom (50 Hz) while mapping from odometry: rejected and
+        counted; ~save_map writes a map that loads, with a finite trajectory."""
+        for k in range(20):
+            self.second_odom.publish(odometry(0.01 * k))
+            self.second_laser.publish(scan())
+            time.sleep(0.05)
+        self.wait_for(SECOND, "scans_used", 10)
+        for _ in range(50):
+            self.second_odom.publish(odometry(value=float("nan")))
+            self.second_laser.publish(scan())
+            time.sleep(0.02)
+        self.wait_for(SECOND, "odometry_rejected", 45)
+        response = rospy.ServiceProxy(SECOND + "/save_map", Trigger)()
+        # The save_path cannot be written: the node chose the fallback folder at start.
+        self.assertTrue(response.success, response.message)
+        path = response.message
+        self.assertEqual(path, os.path.join(os.environ["ROS_HOME"], "ndt2d_mapping", "unwritable.yaml"))
+        loaded = load_map(path)
+        self.assertGreater(len(loaded.grid), 10)
+        self.assertTrue(len(loaded.trajectory) and all(math.isfinite(v) for row in loaded.trajectory for v in row))
+        type(self).fallback_map = path
+        type(self).fallback_cells = len(loaded.grid)
+
+    def test_4_far_returns_keep_map_and_memory_bounded(self):
+        """Returns 300 m away: /map stays within its pixel limit, the node's peak RSS
+        within its bound."""
+        pid, _ = node_pid(MAIN)
+        ranges = room_ranges()
+        for i in (10, 100, 200, 300):
+            ranges[i] = 300.0
+        with self.lock:
+            type(self).grid = None
+        for _ in range(20):
+            self.laser.publish(scan(ranges=list(ranges)))
+            time.sleep(0.05)
+        deadline = time.time() + 30
+        grid = None
+        while time.time() < deadline:
+            with self.lock:
+                grid = type(self).grid
+            if grid is not None and self.value(MAIN, "scans_used", 0) >= 40:
+                break
+            time.sleep(0.2)
+        self.assertIsNotNone(grid, "no /map after the far returns")
+        time.sleep(3.0)    # a /map drawn after them (map_rate 0.5 Hz)
+        with self.lock:
+            grid = type(self).grid
+        self.assertLessEqual(grid.info.width * grid.info.height, rospy.get_param("~max_map_pixels"))
+        self.assertGreater(sum(1 for v in grid.data if v == 100), 100)   # the room is in it
+        self.assertLessEqual(peak_rss(pid), rospy.get_param("~max_rss_bytes"))
+
+    def test_5_a_frame_without_tf_does_not_hold_up_the_queue(self):
+        """200 scans of a frame tf never heard of at 100 Hz, with good scans at 10 Hz
+        between them: the queue stays bounded and the good scans are mapped at once."""
+        used = self.wait_for(MAIN, "scans_used", 1)
+        for k in range(200):
+            self.laser.publish(scan(frame="nowhere"))
+            if k % 10 == 0:
+                self.laser.publish(scan())
+            time.sleep(0.01)
+        self.wait_for(MAIN, "scans_used", used + 18, timeout=5.0)
+        time.sleep(1.5)
+        self.assertLessEqual(self.value(MAIN, "max_queue_length"), rospy.get_param("~max_queued_scans"))
+        self.assertEqual(self.value(MAIN, "queue_length"), 0)
+        self.assertGreaterEqual(self.value(MAIN, "scans_skipped/no_pose"), 200)
+
+    def test_6_empty_frame_ids_do_not_flood_the_log(self):
+        """300 scans with an empty frame id in 3 s: a handful of log lines (tf2 logged an
+        error for every attempt to look one up: 2,904 lines in 3 s)."""
+        before = log_lines()
+        for _ in range(300):
+            self.laser.publish(scan(frame=""))
+            time.sleep(0.01)
+        self.wait_for(MAIN, "scans_skipped/bad_frame_id", 250)
+        time.sleep(1.0)
+        written = log_lines() - before
+        self.assertLessEqual(written, rospy.get_param("~max_log_lines"), "{} log lines".format(written))
+
+    def test_7_the_shutdown_save_falls_back_when_save_path_cannot_be_written(self):
+        """The second mapper's save_path lies inside a regular file: stopped, it saves its
+        map to the fallback folder it named at start."""
+        path = getattr(self, "fallback_map", None)
+        self.assertIsNotNone(path, "test_3 did not run")
+        self.assertTrue(path.startswith(os.path.join(os.environ["ROS_HOME"], "ndt2d_mapping")), path)
+        before = os.stat(path).st_mtime_ns
+        for k in range(10):
+            self.second_odom.publish(odometry(0.5 + 0.05 * k))
+            self.second_laser.publish(scan())
+            time.sleep(0.05)
+        time.sleep(1.0)
+        rosnode.kill_nodes([SECOND])
+        deadline = time.time() + 30
+        while time.time() < deadline and os.stat(path).st_mtime_ns == before:
+            time.sleep(0.2)
+        self.assertNotEqual(os.stat(path).st_mtime_ns, before, "no shutdown save at {}".format(path))
+        loaded = load_map(path)
+        self.assertGreaterEqual(len(loaded.grid), self.fallback_cells)
+        self.assertGreater(loaded.statistics["scans_used"], 20)
+
+    def test_8_the_node_listens_on_loopback_only(self):
+        """Every listening socket of data_handle (XML-RPC, TCPROS) is bound to 127.0.0.1."""
+        pid, uri = node_pid(MAIN)
+        self.assertIn("//127.0.0.1:", uri)
+        inodes = set()
+        for fd in os.listdir("/proc/{}/fd".format(pid)):
+            try:
+                target = os.readlink("/proc/{}/fd/{}".format(pid, fd))
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+        listening = []
+        for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+            with open(table) as stream:
+                for row in stream.readlines()[1:]:
+                    fields = row.split()
+                    if fields[3] == "0A" and fields[9] in inodes:   # LISTEN
+                        listening.append(fields[1])
+        self.assertGreaterEqual(len(listening), 2, "XML-RPC and TCPROS servers")
+        for address in listening:
+            self.assertTrue(address.startswith("0100007F:") or address.startswith(
+                "00000000000000000000000001000000:"), "listening on {}".format(address))
+
+
+if __name__ == "__main__":
+    rostest.rosrun("ndt2d_mapping", "hostile_integration", HostileIntegration, sys.argv)
