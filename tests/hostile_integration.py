@@ -198,7 +198,7 @@ class HostileIntegration(unittest.TestCase):
             self.second_odom.publish(odometry(value=float("nan")))
             self.second_laser.publish(scan())
             time.sleep(0.02)
-        self.wait_for(SECOND, "odometry_rejected", 45)
+        time.sleep(1.0)
         response = rospy.ServiceProxy(SECOND + "/save_map", Trigger)()
         # The save_path cannot be written: the node chose the fallback folder at start.
         self.assertTrue(response.success, response.message)
@@ -209,6 +209,7 @@ class HostileIntegration(unittest.TestCase):
         self.assertTrue(len(loaded.trajectory) and all(math.isfinite(v) for row in loaded.trajectory for v in row))
         type(self).fallback_map = path
         type(self).fallback_cells = len(loaded.grid)
+        self.wait_for(SECOND, "odometry_rejected", 45)
 
     def test_4_far_returns_keep_map_and_memory_bounded(self):
         """Returns 300 m away: /map stays within its pixel limit, the node's peak RSS
@@ -260,10 +261,10 @@ class HostileIntegration(unittest.TestCase):
         for _ in range(300):
             self.laser.publish(scan(frame=""))
             time.sleep(0.01)
-        self.wait_for(MAIN, "scans_skipped/bad_frame_id", 250)
-        time.sleep(1.0)
+        time.sleep(2.0)
         written = log_lines() - before
         self.assertLessEqual(written, rospy.get_param("~max_log_lines"), "{} log lines".format(written))
+        self.wait_for(MAIN, "scans_skipped/bad_frame_id", 250)
 
     def test_7_the_shutdown_save_falls_back_when_save_path_cannot_be_written(self):
         """The second mapper's save_path lies inside a regular file: stopped, it saves its

@@ -3,6 +3,7 @@ pytest summary covers unit and integration tests.  Needs the ROS environment
 (`make test` sources .build/env.sh)."""
 import glob
 import os
+import re
 import shutil
 import subprocess
 import xml.etree.ElementTree as ET
@@ -42,3 +43,8 @@ def test_rostest(launch_file, tmp_path):
     assert process.returncode == 0 and not failures, "rostest {} failed (exit {}):\n{}\n--- output (tail) ---\n{}".format(
         os.path.basename(launch_file), process.returncode, "\n".join(failures), output[-6000:])
     assert "RESULT: SUCCESS" in output
+    # A test node killed with the launch (a required node died) reports nothing, and
+    # rostest calls that a success: every test case must have reported.
+    counted = re.search(r"\* TESTS: (\d+)", output)
+    assert counted and int(counted.group(1)) > 0, "rostest {} ran no test case:\n{}".format(
+        os.path.basename(launch_file), output[-6000:])

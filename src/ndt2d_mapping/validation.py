@@ -160,6 +160,9 @@ def poses_finite(poses, limit: Optional[float] = None) -> bool:
     """Whether an array of poses (3,) or (N, 3) is all finite, positions within ``limit``."""
     import numpy as np
 
+    if len(poses) == 3 and np.ndim(poses) == 1:   # one pose: no array needed
+        x, y, yaw = (float(v) for v in poses)
+        return is_finite(x, y, yaw) and (limit is None or (abs(x) <= limit and abs(y) <= limit))
     poses = np.asarray(poses, dtype=float)
     if not np.isfinite(poses).all():
         return False
@@ -173,6 +176,18 @@ def check_scan_header(stamp: float, beams: int, angle_min: float, angle_max: flo
     ranges is checked by :func:`ndt2d_mapping.scan.validate_scan`): finite angles within
     ±MAX_ANGLE, at most MAX_BEAMS beams, every ray's time a valid ROS time and the sweep
     at most MAX_SCAN_DURATION long."""
+    isfinite = math.isfinite
+    try:   # the usual case, in a few µs; anything else gets its message below
+        last = stamp + time_increment * (beams - 1) if beams > 1 else stamp
+        if (beams <= MAX_BEAMS and isfinite(angle_min) and isfinite(angle_max) and isfinite(angle_increment)
+                and isfinite(range_min) and abs(angle_min) <= MAX_ANGLE and abs(angle_max) <= MAX_ANGLE
+                and abs(time_increment) * max(0, beams - 1) <= MAX_SCAN_DURATION
+                and 0.0 <= stamp <= ROS_TIME_MAX and 0.0 <= last <= ROS_TIME_MAX
+                and isinstance(range_max, numbers.Real) and not isinstance(range_max, bool)
+                and not isinstance(angle_min, bool)):
+            return
+    except TypeError:
+        pass
     if beams > MAX_BEAMS:
         raise InputRejected(TOO_MANY_BEAMS, "{} beams (at most {})".format(beams, MAX_BEAMS))
     for name, value in (("angle_min", angle_min), ("angle_max", angle_max), ("angle_increment", angle_increment),
