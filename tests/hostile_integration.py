@@ -110,6 +110,7 @@ class HostileIntegration(unittest.TestCase):
         cls.laser = rospy.Publisher("/laser", LaserScan, queue_size=500)
         cls.second_laser = rospy.Publisher("/unwritable/laser", LaserScan, queue_size=100)
         cls.second_odom = rospy.Publisher("/unwritable/odom", Odometry, queue_size=200)
+        cls.tf = rospy.Publisher("/tf", TFMessage, queue_size=10)
         cls.tf_static = rospy.Publisher("/tf_static", TFMessage, queue_size=2, latch=True)
         cls.tf_static.publish(TFMessage([transform("odom", "base_footprint"),
                                          transform("base_footprint", "laser", 0.1)]))
@@ -118,6 +119,7 @@ class HostileIntegration(unittest.TestCase):
             while time.time() < deadline and cls.value(name, "cells") is None:
                 time.sleep(0.2)
         cls.wait_subscribers(cls.laser)
+        cls.wait_subscribers(cls.tf)
         cls.wait_subscribers(cls.second_laser)
         cls.wait_subscribers(cls.second_odom)
 
@@ -178,11 +180,17 @@ class HostileIntegration(unittest.TestCase):
         self.laser.publish(scan(stamp=rospy.Time(now.secs + 1000000, 0)))
         self.laser.publish(scan(frame="x" * 1024))
         self.laser.publish(scan(beams=200000, ranges=[1.0] * 200000))
+        # Transforms that would wipe or poison tf's cache: NaN, far in the future, to itself.
+        bad = [transform("odom", "base_footprint"), transform("odom", "base_footprint"), transform("laser", "laser")]
+        bad[0].transform.translation.x = float("nan")
+        bad[1].header.stamp = rospy.Time(now.secs + 1000000, 0)
+        self.tf.publish(TFMessage(bad))
         self.good_scans(10)
         self.wait_for(MAIN, "scans_skipped/bad_time", 3)    # ±1e9 s sweeps, 10^6 s ahead (NaN: bad_header)
         self.wait_for(MAIN, "scans_skipped/bad_header", 1)
         self.wait_for(MAIN, "scans_skipped/bad_frame_id", 1)
         self.wait_for(MAIN, "scans_too_large", 1)
+        self.wait_for(MAIN, "transforms_rejected", 3)
         self.wait_for(MAIN, "scans_used", used + 8)
         self.assertEqual(node_pid(MAIN)[0], pid, "data_handle was restarted or replaced")
 

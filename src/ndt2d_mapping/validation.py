@@ -37,6 +37,9 @@ MAX_PATH_POINTS = 1_000_000       # trajectory rows kept (then thinned to every 
 MAX_RASTER_PIXELS = 50_000_000    # pixels of the map_server export: ≤ 50 MB
 MAX_MAP_MESSAGE_PIXELS = 16_000_000   # pixels of /map (rospy turns them into a Python list)
 MAX_QUEUED_SCANS = 50             # scans waiting for the mapper; older ones are dropped
+MAX_TF_FRAMES = 10_000            # distinct tf frames a node accepts (tf2 keeps a cache for each)
+MAX_TF_AHEAD = 10.0               # s a transform may be stamped ahead of the clock (tf2 would prune
+                                  # every older transform of that frame to make room for it)
 
 # Reasons an input is rejected (counted under these names).
 BAD_HEADER = "bad_header"         # a LaserScan field that is not finite or out of bounds

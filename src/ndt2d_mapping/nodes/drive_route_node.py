@@ -25,7 +25,7 @@ from geometry_msgs.msg import Twist
 from std_msgs.msg import Bool
 from nav_msgs.msg import Odometry as OdometryMsg
 
-from ..errors import ConfigError
+from ..errors import ConfigError, InputRejected
 from ..route import RouteConfig, RouteFollower, load_route, route_length
 from .conversions import odometry_from_msg
 
@@ -56,8 +56,13 @@ def main():
     latest = {}
 
     def on_odom(msg):
+        try:
+            odom = odometry_from_msg(msg)
+        except InputRejected as rejected:   # untrusted input: skipped, the last good pose kept
+            rospy.logwarn_throttle(5.0, "ignoring a pose message: {}".format(rejected))
+            return
         with lock:
-            latest["odom"] = odometry_from_msg(msg)
+            latest["odom"] = odom
 
     pose_topic = str(rospy.get_param("~pose_topic", "/ground_truth/odom"))
     subscriber = rospy.Subscriber(pose_topic, OdometryMsg, on_odom, queue_size=1)
