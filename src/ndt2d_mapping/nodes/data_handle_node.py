@@ -209,6 +209,8 @@ class Robot:
         """The laser's fixed pose in the robot's base frame (from tf, cached)."""
         key = (scan_frame, base_frame)
         if key not in self._static_offsets:
+            if not self.tf_buffer._frameExists(scan_frame):   # no wait for a frame tf never heard of
+                raise PoseOutOfRange("tf knows no frame {}".format(printable(scan_frame, 60)))
             t = self.tf_buffer.lookup_transform(base_frame, scan_frame, rospy.Time(0), rospy.Duration(1.0))
             tr = t.transform
             self._static_offsets[key] = (tr.translation.x, tr.translation.y, quaternion_to_yaw(tr.rotation))
