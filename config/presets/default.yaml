@@ -97,8 +97,11 @@ keyframe_angle: 0.35
 keyframe_resolution: 0.05
 # ... and at most this many points: at most 8 x this + 56 bytes per keyframe (default 1000).
 keyframe_max_points: 1000
-# The local map that scans are matched to: the last this many keyframes (default 15).
+# The local map that scans are matched to: the last this many keyframes (default 15) ...
 local_map_keyframes: 15
+# ... within this distance of the robot; farther scan points are mapped but not matched
+# (bounds the matcher's memory whatever the ranges) [m] (default 50).
+local_map_radius: 50.0
 
 # ---------------------------------------------------------------- SLAM: loop closure
 # Search for loop closures (old keyframes the robot is back at) (default true).

@@ -63,6 +63,26 @@ class CellLookup:
         return best
 
 
+# Cells of one dense grid of an NDTTarget at most (4 grids × 1,000,000 × 64 bytes: 256 MB):
+# 500 × 500 m at 0.5 m.  Points beyond are not part of the target (see _bounded).
+MAX_TARGET_CELLS = 1_000_000
+
+
+def _bounded(points: np.ndarray, cell_size: float) -> np.ndarray:
+    """``points`` inside a square of at most :data:`MAX_TARGET_CELLS` cells centred on
+    their median, so that a few returns kilometres away cannot make the dense arrays
+    huge."""
+    if not len(points):
+        return points
+    side = math.sqrt(MAX_TARGET_CELLS) * cell_size - 4 * cell_size
+    extent = points.max(axis=0) - points.min(axis=0)
+    if (extent <= side).all():
+        return points
+    centre = np.median(points, axis=0)
+    keep = (np.abs(points - centre) <= side / 2).all(axis=1)
+    return points[keep]
+
+
 def score_constants(cell_size: float, outlier_ratio: float) -> Tuple[float, float]:
     """(w, d2) of the bounded point score w·exp(−d2/2·m) (Magnusson 2009, eq. 6.8; PCL's
     ``ndt`` with the 2D uniform density 1/cell_size²): w = −d1 > 0."""
@@ -113,6 +133,7 @@ class NDTTarget:
             raise ValueError("grids must be 1, 2 or 4, got {!r}".format(grids))
         points = np.asarray(points, dtype=float).reshape(-1, 2)
         points = points[np.isfinite(points).all(axis=1)]
+        points = _bounded(points, cell_size)
         self.cell_size = float(cell_size)
         self.grid_count = grids
         self.weight, self.d2 = score_constants(cell_size, outlier_ratio)

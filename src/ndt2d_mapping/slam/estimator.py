@@ -45,6 +45,7 @@ class SlamConfig:
     keyframe_resolution: float = 0.05
     keyframe_max_points: int = 1000
     local_map_keyframes: int = 15
+    local_map_radius: float = 50.0                # m: local-map and scan points farther away are not matched
     match_min_distance: float = 0.1               # scans after less motion than this (by odometry) ...
     match_min_angle: float = math.radians(2.0)    # ... and less turn than this are not matched
     match_resolution: float = 0.1
@@ -89,6 +90,7 @@ class SlamConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1:
                 raise ConfigError("parameter {!r} must lie in [0, 1), got {!r}".format(name, value))
         positive = ("keyframe_distance", "keyframe_angle", "keyframe_resolution", "match_resolution",
+                    "local_map_radius",
                     "match_min_distance", "match_min_angle",
                     "prediction_stddev_xy", "prediction_stddev_yaw", "no_odometry_stddev_xy", "no_odometry_stddev_yaw",
                     "loop_search_radius", "loop_max_search_radius", "loop_search_yaw")
@@ -278,7 +280,7 @@ class SlamEstimator:
                 self.stats.predicted += 1
                 return ScanEstimate(prediction, PREDICTED)
         started = time.perf_counter()
-        query = voxel_filter(points, cfg.match_resolution, cfg.match_max_points)
+        query = self._query(points)
         sxy = math.sqrt(prior.covariance[0, 0])
         syaw = math.sqrt(prior.covariance[2, 2])
         confident = sxy <= 0.1 and syaw <= math.radians(3.0)
@@ -307,6 +309,12 @@ class SlamEstimator:
         self.stats.failed[result.reason] = self.stats.failed.get(result.reason, 0) + 1
         self._last_status = FAILED
         return ScanEstimate(prediction, FAILED, result)
+
+    def _query(self, points: np.ndarray) -> np.ndarray:
+        """A scan's points for matching: within local_map_radius, thinned."""
+        cfg = self.config
+        near = points[np.hypot(points[:, 0], points[:, 1]) <= cfg.local_map_radius]
+        return voxel_filter(near, cfg.match_resolution, cfg.match_max_points)
 
     # ------------------------------------------------------------------ keyframes and loops
     def _add_keyframe(self, stamp: float, points: np.ndarray, odom, pose: np.ndarray, prior: Optional[Prior],
@@ -376,6 +384,8 @@ class SlamEstimator:
             nearest = older[np.argsort(se2.distance(self.graph.poses[older], centre))][:wanted - len(window)]
             window = sorted(nearest.tolist()) + window
         points = self.keyframes.points_in_map(self.graph.poses, window)
+        centre = self.graph.poses[count - 1] if around is None else around
+        points = points[np.hypot(points[:, 0] - centre[0], points[:, 1] - centre[1]) <= self.config.local_map_radius]
         self.local_map = LocalMap(voxel_filter(points, self.config.match_resolution), self.matcher)
 
     # ------------------------------------------------------------------ saving and continuing
@@ -441,7 +451,7 @@ class SlamEstimator:
             guess = se2.compose(correction, odom) if odom is not None else self.graph.poses[-1].copy()
         prior = Prior.diagonal(guess, self._relocalize_stddev[0], self._relocalize_stddev[1])
         self._rebuild_local_map(around=guess)
-        query = voxel_filter(points, cfg.match_resolution, cfg.match_max_points)
+        query = self._query(points)
         result = match(self.local_map, query, guess, prior, self.matcher,
                        search_yaw=min(math.pi, 3 * self._relocalize_stddev[1]))
         pose = result.pose if result.success else guess

@@ -73,11 +73,16 @@ class LikelihoodRaster:
     a local map, then max-pooled to ``resolution``: a point within a pixel of a
     surface scores as if on it (the NDT refinement takes it from there)."""
 
-    def __init__(self, local_map: LocalMap, resolution: float, fine_resolution: float = 0.1):
+    def __init__(self, local_map: LocalMap, resolution: float, fine_resolution: float = 0.1,
+                 around: Optional[Tuple[np.ndarray, float]] = None):
+        """``around``: (centre (2,), half width) to cover only that square of the map."""
         target = local_map.fine
         pool = max(1, int(round(resolution / fine_resolution)))
         fine = resolution / pool
         points = local_map.points
+        if around is not None:
+            centre, half = around
+            points = points[(np.abs(points - np.asarray(centre)[:2]) <= half).all(axis=1)]
         if not len(points):
             self.origin, self.resolution, self.image = np.zeros(2), resolution, np.zeros((1, 1))
             return
@@ -206,7 +211,8 @@ def find_place(submap: LocalMap, query: np.ndarray, centre, radius: float, yaw_w
     ±``radius`` m and ±``yaw_window`` of ``centre``: a correlative search, the NDT
     refinement of its best peak, and the ambiguity test (see the module docstring).
     (match, correlative score, ambiguity), or None if not found or not unambiguous."""
-    raster = LikelihoodRaster(submap, config.raster_resolution)
+    reach = float(np.hypot(query[:, 0], query[:, 1]).max()) if len(query) else 0.0
+    raster = LikelihoodRaster(submap, config.raster_resolution, around=(centre, radius + reach + 1.0))
     peaks = correlative_search(raster, query, centre, radius, yaw_window, config.yaw_step)
     if not peaks:
         return None

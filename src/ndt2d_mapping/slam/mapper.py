@@ -17,7 +17,8 @@ from typing import Optional, Tuple
 import numpy as np
 
 from .. import se2
-from ..mapping import MappingConfig, MapStatistics, NO_VALID_RANGES
+from ..mapping import MAP_FULL, MappingConfig, MapStatistics, NO_VALID_RANGES
+from ..validation import BAD_POSE, poses_finite
 from ..ndt import NDTGrid
 from ..scan import ScanData, ScanRejected, deskewed_points, validate_scan
 from .estimator import FAILED, SlamEstimator
@@ -27,6 +28,9 @@ class SlamMapper:
     """Scans with odometry poses in, a corrected map and trajectory out."""
 
     rebuild_tolerance = (0.005, math.radians(0.1))   # m, rad: keyframe moves that rebuild the grid
+    # Keyframes kept at most (at keyframe_max_points points each: ≤ 8 KB): beyond, scans are
+    # skipped as map_full, so memory stays bounded (100,000 keyframes: 50 km at 0.5 m).
+    max_keyframes = 100_000
 
     def __init__(self, config: MappingConfig, estimator: Optional[SlamEstimator] = None):
         self.config = config.validate()
@@ -56,6 +60,12 @@ class SlamMapper:
             if not valid.any():
                 self.stats.skip(NO_VALID_RANGES)
                 return NO_VALID_RANGES
+        if poses is not None and not poses_finite(poses, self.config.ndt.max_extent):
+            self.stats.skip(BAD_POSE)
+            return BAD_POSE
+        if len(self.estimator.keyframes) >= self.max_keyframes:
+            self.stats.skip(MAP_FULL)
+            return MAP_FULL
         odom = None
         if poses is not None:
             poses = np.asarray(poses, dtype=float)
