@@ -1,9 +1,10 @@
 """NDT map files: versioned, human-readable YAML, written atomically.
 
-Format ``ndt2d_map`` version 1 (documented in the README, "Map file format")::
+Format ``ndt2d_map`` version 2 (documented in the README, "Map file format"; version-1
+files, which have no keyframes, still load)::
 
     format: ndt2d_map
-    version: 1
+    version: 2
     frame_id: odom
     cell_size: 0.5
     config: {...}          # the MappingConfig the map was built with (a preset's keys)
@@ -25,6 +26,12 @@ Columns by ``config.cell_update``:
 * ``window``: as thesis, plus ``history: [[ix, iy, slot, mean_x, mean_y, sigma_along,
   sigma_across, beta], ...]`` (the last window_size fits).
 
+Maps built with SLAM (version 2) also hold what continuing them needs: ``map_to_odom``
+(the correction when saved), ``keyframes`` (stamp, pose, odometry pose, travel, point
+count), ``keyframe_points`` (each keyframe's points in its own frame: base64 of
+little-endian float32 x, y pairs) and the pose graph's ``edges`` (i, j, the relative
+pose, its covariance's upper triangle, loop 0/1).
+
 Every write goes through :mod:`ndt2d_mapping.safe_write`: a temporary file in the same
 folder, loaded back with :func:`load_map` before it is renamed over the target, and
 never over a better file (:func:`refuse_replacing_map`: an empty map does not replace
@@ -39,6 +46,7 @@ never writes.
 """
 from __future__ import annotations
 
+import base64
 import datetime
 import math
 import os
@@ -49,13 +57,15 @@ import numpy as np
 import yaml
 
 from .errors import ConfigError, MapFileError, UntrustedFileError
+from . import se2
 from .mapping import MappingConfig, config_as_dict, mapping_config_from_dict
 from .ndt import NDTGrid
 from .safe_write import AUTO, checked_path, checked_write, write_checked
 from .validation import MAX_CELLS, MAX_FRAME_ID_LENGTH, MAX_MAP_FILE_BYTES, safe_yaml_load, shorten
 
 FORMAT = "ndt2d_map"
-VERSION = 1
+VERSION = 2              # 2: maps built with SLAM also hold their keyframes and pose graph
+READABLE_VERSIONS = (1, 2)
 COLUMNS = {
     "exact": ["ix", "iy", "n", "mean_x", "mean_y", "cov_xx", "cov_xy", "cov_yy"],
     "thesis": ["ix", "iy", "n", "fits", "mean_x", "mean_y", "sigma_along", "sigma_across", "beta"],
@@ -64,6 +74,10 @@ COLUMNS = {
 HISTORY_COLUMNS = ["ix", "iy", "slot", "mean_x", "mean_y", "sigma_along", "sigma_across", "beta"]
 PENDING_COLUMNS = ["ix", "iy", "x", "y"]
 TRAJECTORY_COLUMNS = ["x", "y", "yaw"]
+KEYFRAME_COLUMNS = ["stamp", "x", "y", "yaw", "odom_known", "odom_x", "odom_y", "odom_yaw", "travel", "points"]
+EDGE_COLUMNS = ["i", "j", "x", "y", "yaw", "cov_xx", "cov_xy", "cov_x_yaw", "cov_yy", "cov_y_yaw", "cov_yaw_yaw", "loop"]
+MAX_KEYFRAMES = 200_000          # keyframes of one map file (each at most MAX_KEYFRAME_POINTS points)
+MAX_KEYFRAME_POINTS = 100_000
 
 
 def atomic_path(path: str, check=AUTO, refuse=None, force: bool = False):
@@ -110,11 +124,23 @@ class LoadedMap:
     frame_id: str
     statistics: Dict[str, Any]
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    slam_state: Optional[Dict[str, Any]] = None     # keyframes and pose graph (SLAM maps, version 2)
+    version: int = VERSION
+    source: str = ""                                # the file it was read from
+
+    def keyframe_points(self) -> np.ndarray:
+        """(P, 2) every keyframe's points at its saved pose, in the map frame (SLAM maps)."""
+        state = self.slam_state
+        if state is None:
+            return np.zeros((0, 2))
+        counts = np.asarray(state["point_counts"], dtype=np.int64)
+        poses = np.repeat(np.asarray(state["poses"], dtype=float), counts, axis=0)
+        return se2.transform_points(poses, np.asarray(state["points"], dtype=float))
 
 
 def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "odom",
              statistics: Optional[Dict[str, Any]] = None, trajectory: Optional[np.ndarray] = None,
-             force: bool = False) -> int:
+             force: bool = False, slam_state: Optional[Dict[str, Any]] = None) -> int:
     """Write ``grid`` to ``path`` atomically, checked by loading it back, and only over
     a worse file (:func:`refuse_replacing_map`, skipped with ``force``); returns the
     file's size in bytes.  Raises :class:`~ndt2d_mapping.errors.WriteRefused` (the
@@ -169,10 +195,101 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
     if trajectory is not None and len(trajectory):
         body += "trajectory_columns: {}\ntrajectory:\n".format(_flow(TRAJECTORY_COLUMNS)) + _rows(trajectory, 0)
         rows_written["trajectory"] = len(trajectory)
+    if slam_state is not None:
+        body += _slam_tables(slam_state, rows_written)
+        header["map_to_odom"] = [float(v) for v in slam_state["map_to_odom"]]
     header["rows"] = rows_written
     text = "# NDT map of ndt2d_mapping (format: README, 'Map file format').\n"
     text += yaml.safe_dump(header, sort_keys=False, default_flow_style=None, width=100) + body
     return write_checked(path, text, check=load_map, refuse=refuse_replacing_map, force=force)
+
+
+def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int]) -> str:
+    """The keyframes (pose, odometry pose, travel, point count; their points as base64
+    little-endian float32 x, y pairs in ``keyframe_points``, one string per keyframe) and
+    the pose graph's edges (covariance's upper triangle; loop 1 for a loop closure)."""
+    odom = np.asarray(state["odom_poses"], dtype=float).reshape(-1, 3)
+    known = np.isfinite(odom).all(axis=1)
+    odom = np.where(known[:, None], odom, 0.0)
+    counts = np.asarray(state["point_counts"], dtype=np.int64)
+    frames = np.column_stack([state["stamps"], state["poses"], known.astype(float), odom, state["travel"], counts])
+    text = "keyframe_columns: {}\nkeyframes:\n".format(_flow(KEYFRAME_COLUMNS))
+    lines = []
+    for row in frames:
+        lines.append("- [" + ", ".join([_number(v) for v in row[:9]] + [str(int(row[9]))]) + "]")
+    text += "\n".join(lines) + ("\n" if lines else "")
+    points = np.asarray(state["points"], dtype="<f4").reshape(-1, 2)
+    ends = np.cumsum(counts)
+    text += "keyframe_points:\n"
+    for k in range(len(counts)):
+        blob = base64.b64encode(points[ends[k] - counts[k]:ends[k]].tobytes()).decode("ascii")
+        text += "- '{}'\n".format(blob)
+    edges = np.asarray(state["edges"], dtype=float).reshape(-1, 11)
+    loop = np.array([1.0 if kind == "loop" else 0.0 for kind in state["edge_kinds"]]).reshape(-1, 1)
+    text += "edge_columns: {}\nedges:\n".format(_flow(EDGE_COLUMNS)) + _rows(np.hstack([edges, loop]), 2)
+    rows_written.update(keyframes=len(frames), keyframe_points=len(counts), edges=len(edges))
+    return text
+
+
+def _slam_state(path: str, doc: Dict[str, Any], config: MappingConfig) -> Optional[Dict[str, Any]]:
+    """The keyframes and pose graph of a version-2 SLAM map (None if it has none), checked."""
+    if "keyframes" not in doc:
+        return None
+    frames = _table(path, doc, "keyframes", KEYFRAME_COLUMNS)
+    if len(frames) > MAX_KEYFRAMES:
+        raise MapFileError("{}: {:,} keyframes, more than the limit of {:,}".format(path, len(frames), MAX_KEYFRAMES))
+    blobs = doc.get("keyframe_points")
+    if not isinstance(blobs, list) or len(blobs) != len(frames):
+        raise MapFileError("{}: 'keyframe_points' must hold one string per keyframe ({})".format(path, len(frames)))
+    counts = frames[:, 9]
+    if (counts < 0).any() or not np.array_equal(counts, np.round(counts)) or (counts > MAX_KEYFRAME_POINTS).any():
+        row = int(np.flatnonzero((counts < 0) | (counts != np.round(counts)) | (counts > MAX_KEYFRAME_POINTS))[0]) + 1
+        raise MapFileError("{}: keyframes row {}: points must be a count of at most {:,}".format(
+            path, row, MAX_KEYFRAME_POINTS))
+    extent = config.ndt.max_extent
+    if (np.abs(frames[:, 1:3]) > extent).any() or (np.abs(frames[:, 5:7]) > extent).any():
+        raise MapFileError("{}: a keyframe lies beyond max_extent ({} m)".format(path, extent))
+    parts = []
+    for number, (blob, count) in enumerate(zip(blobs, counts.astype(np.int64))):
+        if not isinstance(blob, str) or len(blob) > 4 * (8 * MAX_KEYFRAME_POINTS + 2) // 3 + 4:
+            raise MapFileError("{}: keyframe_points row {}: not a base64 string of points".format(path, number + 1))
+        try:
+            raw = base64.b64decode(blob.encode("ascii"), validate=True)
+        except (ValueError, UnicodeEncodeError):
+            raise MapFileError("{}: keyframe_points row {}: not valid base64".format(path, number + 1)) from None
+        if len(raw) != 8 * count:
+            raise MapFileError("{}: keyframe_points row {}: {} bytes where the keyframe says {} points".format(
+                path, number + 1, len(raw), count))
+        points = np.frombuffer(raw, dtype="<f4").reshape(-1, 2)
+        if not np.isfinite(points).all() or (np.abs(points) > extent).any():
+            raise MapFileError("{}: keyframe_points row {}: points that are not finite or beyond max_extent".format(
+                path, number + 1))
+        parts.append(points.astype(np.float32))
+    edges = _table(path, doc, "edges", EDGE_COLUMNS, required=False)
+    ij = edges[:, 0:2]
+    if len(edges) and (not np.array_equal(ij, np.round(ij)) or (ij < 0).any() or (ij >= len(frames)).any()
+                       or (ij[:, 0] == ij[:, 1]).any()):
+        raise MapFileError("{}: edges: i and j must be different keyframe numbers below {}".format(path, len(frames)))
+    for number, row in enumerate(edges):
+        covariance = np.zeros((3, 3))
+        covariance[np.triu_indices(3)] = row[5:11]
+        covariance = covariance + np.triu(covariance, 1).T
+        if not np.linalg.eigvalsh(covariance)[0] > 0:
+            raise MapFileError("{}: edges row {}: the covariance is not positive definite".format(path, number + 1))
+    if len(edges) and not np.isin(edges[:, 11], (0.0, 1.0)).all():
+        raise MapFileError("{}: edges: loop must be 0 or 1".format(path))
+    correction = doc.get("map_to_odom", [0.0, 0.0, 0.0])
+    if not (isinstance(correction, list) and len(correction) == 3 and
+            all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in correction)):
+        raise MapFileError("{}: 'map_to_odom' must be [x, y, yaw]".format(path))
+    odom = np.where(frames[:, 4:5] > 0, frames[:, 5:8], np.nan)
+    return {
+        "stamps": frames[:, 0], "poses": frames[:, 1:4], "odom_poses": odom, "travel": frames[:, 8],
+        "point_counts": counts.astype(np.int64),
+        "points": np.vstack(parts) if parts else np.zeros((0, 2), np.float32),
+        "edges": edges[:, 0:11], "edge_kinds": ["loop" if v else "odometry" for v in edges[:, 11]],
+        "map_to_odom": np.array(correction, dtype=float),
+    }
 
 
 def _head(path: str, size: int = 4096) -> bytes:
@@ -255,9 +372,9 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise MapFileError("{}: not an ndt2d_mapping map (expected 'format: {}')".format(path, FORMAT))
     version = doc.get("version")
-    if version != VERSION:
-        raise MapFileError("{}: map format version {} is not supported (this is version {})".format(
-            path, shorten(version, 40), VERSION))
+    if version not in READABLE_VERSIONS or isinstance(version, bool):
+        raise MapFileError("{}: map format version {} is not supported (this program reads versions {})".format(
+            path, shorten(version, 40), ", ".join(str(v) for v in READABLE_VERSIONS)))
     for key in ("config", "statistics", "rows"):
         if doc.get(key) is not None and not isinstance(doc[key], dict):
             raise MapFileError("{}: {!r} must be a mapping, got {}".format(path, key, shorten(doc[key], 60)))
@@ -366,7 +483,8 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     except ValueError as exc:
         raise MapFileError("{}: {}".format(path, exc)) from None
     trajectory = _table(path, doc, "trajectory", TRAJECTORY_COLUMNS, required=False)
-    return LoadedMap(grid, config, frame_id, dict(doc.get("statistics") or {}), trajectory)
+    slam_state = _slam_state(path, doc, config) if version >= 2 else None
+    return LoadedMap(grid, config, frame_id, dict(doc.get("statistics") or {}), trajectory, slam_state, version, path)
 
 
 def _slots(path: str, index: np.ndarray, rows: np.ndarray, what: str) -> np.ndarray:

@@ -11,9 +11,11 @@ from typing import Any, Dict, List, Optional
 
 import numpy as np
 
+from .errors import MapFileError
 from .mapfile import LoadedMap, load_map, save_map
 from .mapping import MappingConfig
 from .occupancy import map_bounds, occupancy_grid_size, raster_bounds, render_occupancy, write_map_server
+from .slam.estimator import SlamEstimator
 from .slam.mapper import SlamMapper, make_mapper
 from .validation import MAX_PATH_POINTS, MAX_RASTER_PIXELS, poses_finite
 
@@ -24,7 +26,16 @@ class MappingSession:
     def __init__(self, config: MappingConfig, frame_id: str = "odom", loaded: Optional[LoadedMap] = None):
         self.config = config
         self.frame_id = frame_id
-        self.mapper = make_mapper(config, loaded.grid if loaded is not None else None)
+        if config.slam.scan_matching and loaded is not None:
+            if loaded.slam_state is None:
+                raise MapFileError("{}: the map has no keyframes (built by a preset that trusts its poses, or by an "
+                                   "older version): SLAM cannot continue it; continue it with preset known_poses, or "
+                                   "start a new map".format(loaded.source or "the map"))
+            self.mapper = SlamMapper(config, SlamEstimator.from_state(config.slam, loaded.slam_state))
+        else:
+            self.mapper = make_mapper(config, loaded.grid if loaded is not None else None)
+        self._loaded_path = np.asarray(loaded.trajectory, dtype=float).reshape(-1, 3) if loaded is not None else \
+            np.zeros((0, 3))
         self._path: List[tuple] = []
         self._slam_path = (None, np.zeros((0, 3)))   # (trajectory length, thinned path) cache
         self.pose: Optional[tuple] = None
@@ -68,7 +79,7 @@ class MappingSession:
             stamps, poses = self.mapper.trajectory()
             key = (len(stamps), self.mapper.estimator.version)
             if self._slam_path[0] != key:
-                self._slam_path = (key, thin_path(poses, 0.05))
+                self._slam_path = (key, np.vstack([self._loaded_path, thin_path(poses, 0.05)]))
             return self._slam_path[1]
         points = list(self._path)
         if self.pose is not None and (not points or points[-1] != self.pose):
@@ -113,7 +124,8 @@ class MappingSession:
         written = {"map": path}
         stats = self.statistics()
         self.save_notes: List[str] = []
-        save_map(path, self.grid, self.config, self.frame_id, stats, self.path, force=force)
+        save_map(path, self.grid, self.config, self.frame_id, stats, self.path, force=force,
+                 slam_state=self.mapper.estimator.state() if self.slam else None)
         cells = self.grid.parameters()
         if png:
             from .viz import save_map_png

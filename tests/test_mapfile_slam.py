@@ -1,0 +1,124 @@
+"""Map files of SLAM maps (format version 2): keyframes and the pose graph round-trip,
+a session continues them, version-1 files still load, hostile keyframe data is refused."""
+import math
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from helpers import furnished_room, scan_points_at
+from ndt2d_mapping import se2
+from ndt2d_mapping.errors import MapFileError
+from ndt2d_mapping.mapfile import load_map
+from ndt2d_mapping.mapping import load_preset
+from ndt2d_mapping.scan import ScanData
+from ndt2d_mapping.session import MappingSession
+
+
+def scans_of(world, poses, seed=0):
+    """LaserScans (720 beams over 360°, one instant) taken at ``poses``."""
+    rng = np.random.default_rng(seed)
+    angles = -math.pi + np.arange(720) * (2 * math.pi / 720)
+    from helpers import cast_segments
+    for k, pose in enumerate(poses):
+        ranges = cast_segments(world, pose, angles) + rng.normal(0, 0.01, 720)
+        yield ScanData(stamp=10.0 + 0.1 * k, ranges=ranges, angle_min=-math.pi, angle_max=angles[-1],
+                       angle_increment=2 * math.pi / 720, range_min=0.1, range_max=30.0, frame_id="laser")
+
+
+def slam_session(poses, odometry):
+    session = MappingSession(load_preset("default"), "map")
+    for scan, odom in zip(scans_of(furnished_room(), poses), odometry):
+        assert session.mapper.integrate(scan, odom) is None
+        session.record_pose(session.mapper.last_pose)
+    return session
+
+
+@pytest.fixture(scope="module")
+def route():
+    t = np.linspace(0, 1.5 * math.pi, 120)
+    truth = np.column_stack([2.0 * np.cos(t), 1.3 * np.sin(t), t + math.pi / 2])
+    odometry = [se2.compose(truth[0], se2.compose(se2.between(truth[0], p), (0.0, 0.0, 0.01 * k)))
+                for k, p in enumerate(truth)]
+    return truth, np.array(odometry)
+
+
+def test_keyframes_and_pose_graph_round_trip(tmp_path, route):
+    truth, odometry = route
+    session = slam_session(truth, odometry)
+    path = str(tmp_path / "slam.yaml")
+    session.save(path, png=False, occupancy=False)
+    text = open(path).read()
+    assert re.search(r"^version: 2$", text, re.M) and "keyframe_points:" in text and "edges:" in text
+    loaded = load_map(path)
+    state, saved = loaded.slam_state, session.mapper.estimator.state()
+    assert loaded.version == 2 and state is not None
+    np.testing.assert_allclose(state["poses"], saved["poses"], atol=1e-12)
+    np.testing.assert_array_equal(state["point_counts"], saved["point_counts"])
+    np.testing.assert_array_equal(state["points"], saved["points"])              # float32, exactly
+    np.testing.assert_allclose(state["edges"], saved["edges"], rtol=1e-12, atol=1e-15)
+    assert state["edge_kinds"] == saved["edge_kinds"]
+    np.testing.assert_allclose(state["map_to_odom"], saved["map_to_odom"], atol=1e-12)
+    # The map's points in the map frame are the keyframes' at their poses.
+    assert len(loaded.keyframe_points()) == int(saved["point_counts"].sum())
+
+
+def test_a_session_continues_a_saved_slam_map(tmp_path, route):
+    truth, odometry = route
+    half = len(truth) // 2
+    first = slam_session(truth[:half], odometry[:half])
+    path = str(tmp_path / "first.yaml")
+    first.save(path, png=False, occupancy=False)
+    old_cells = first.grid.parameters()
+    session = MappingSession.continue_from(path, load_preset("default"), "map")
+    for scan, odom in zip(list(scans_of(furnished_room(), truth))[half:], odometry[half:]):
+        assert session.mapper.integrate(scan, odom) is None
+    stamps, poses = session.mapper.trajectory()
+    assert se2.distance(poses, truth[half:]).max() < 0.05
+    cells = session.grid.parameters()
+    old = {tuple(i) for i in old_cells.index}
+    new = {tuple(i) for i in cells.index}
+    assert len(old - new) <= 2 and len(new - old) > 0          # the old cells are there, new ones joined
+    assert len(session.path) > len(first.path)                 # the old path kept, the new one after it
+
+
+def test_slam_cannot_continue_a_map_without_keyframes(tmp_path, route):
+    truth, _ = route
+    known = MappingSession(load_preset("known_poses"), "map")
+    for scan, pose in zip(scans_of(furnished_room(), truth[:20]), truth[:20]):
+        known.mapper.integrate(scan, pose)
+    path = str(tmp_path / "known.yaml")
+    known.save(path, png=False, occupancy=False)
+    assert load_map(path).slam_state is None
+    with pytest.raises(MapFileError, match="no keyframes"):
+        MappingSession.continue_from(path, load_preset("default"), "map")
+
+
+def test_version_1_files_still_load(tmp_path, route):
+    truth, _ = route
+    known = MappingSession(load_preset("known_poses"), "map")
+    for scan, pose in zip(scans_of(furnished_room(), truth[:20]), truth[:20]):
+        known.mapper.integrate(scan, pose)
+    path = tmp_path / "v1.yaml"
+    known.save(str(path), png=False, occupancy=False)
+    text = path.read_text().replace("version: 2", "version: 1")
+    path.write_text(text)
+    loaded = load_map(str(path))
+    assert loaded.version == 1 and len(loaded.grid) == len(known.grid)
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda t: re.sub(r"(keyframe_points:\n- ')([A-Za-z0-9+/]{8})", r"\1!!!!!!!!", t, count=1), "base64"),
+    (lambda t: re.sub(r"(keyframe_points:\n- ')[A-Za-z0-9+/=]*'", r"\1AAAA'", t, count=1), "bytes where"),
+    (lambda t: re.sub(r"(edges:\n- \[)\d+", r"\g<1>99999", t, count=1), "keyframe numbers"),
+    (lambda t: t.replace("keyframe_points:\n", "keyframe_points: 7\nunused:\n", 1), "one string per keyframe"),
+])
+def test_damaged_keyframes_are_refused_with_a_message(tmp_path, route, damage, message):
+    truth, odometry = route
+    session = slam_session(truth[:40], odometry[:40])
+    path = tmp_path / "m.yaml"
+    session.save(str(path), png=False, occupancy=False)
+    path.write_text(damage(path.read_text()))
+    with pytest.raises(MapFileError, match=message):
+        load_map(str(path))
