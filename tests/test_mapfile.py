@@ -196,7 +196,7 @@ def duplicate_cell(doc):
 
 EXACT_DEFECTS = [
     (set_item("format", "some_other_map"), ["format"]),
-    (set_item("version", 2), ["version 2"]),
+    (set_item("version", 3), ["version 3"]),
     (drop("version"), ["version"]),
     (drop("cells"), ["missing 'cells'"]),
     (set_item("cells", {"a": 1}), ["'cells' must be a list"]),
