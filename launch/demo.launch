@@ -14,10 +14,15 @@
   <arg name="stop_and_scan" default="false"/>
   <arg name="rolling_scan" default="true"/>
   <arg name="ideal_odometry" default="false"/>
-  <!-- world: perfect odometry, as the thesis's Gazebo runs (the map then shows the mapping, not the
-       odometry's drift); encoders: the simulator's realistic, noisy wheel odometry -->
-  <arg name="odometry_source" default="world"/>
+  <!-- encoders: the wheel odometry, with the error of odometry_noise (SLAM corrects it); world: the
+       true pose, as the thesis's Gazebo runs -->
+  <arg name="odometry_source" default="encoders"/>
+  <!-- ideal | low | realistic | bad (README, "Odometry levels") -->
+  <arg name="odometry_noise" default="realistic"/>
   <arg name="save_path" default="$(find ndt2d_mapping)/maps/$(arg world).yaml"/>
+  <!-- The robot's trajectory (SLAM, every scan) and the simulator's truth, as TUM files, for the ATE -->
+  <arg name="trajectory_file" default="$(find ndt2d_mapping)/maps/$(arg world).tum"/>
+  <arg name="truth_file" default="$(find ndt2d_mapping)/maps/$(arg world).truth.tum"/>
 
   <include file="$(find ndt2d_mapping)/launch/sim.launch">
     <arg name="world" value="$(arg world)"/>
@@ -26,12 +31,18 @@
     <arg name="rolling_scan" value="$(arg rolling_scan)"/>
     <arg name="ideal_odometry" value="$(arg ideal_odometry)"/>
     <arg name="odometry_source" value="$(arg odometry_source)"/>
+    <arg name="odometry_noise" value="$(arg odometry_noise)"/>
   </include>
   <include file="$(find ndt2d_mapping)/launch/mapping.launch">
     <arg name="preset" value="$(arg preset)"/>
     <arg name="show_window" value="$(arg show_window)"/>
     <arg name="save_path" value="$(arg save_path)"/>
+    <arg name="trajectory_file" value="$(arg trajectory_file)"/>
   </include>
+  <node pkg="ndt2d_mapping" type="record_trajectory" name="record_truth" output="screen">
+    <param name="topic" value="/ground_truth/odom"/>
+    <param name="output" value="$(arg truth_file)"/>
+  </node>
   <node pkg="ndt2d_mapping" type="drive_route" name="drive_route" output="screen" required="true">
     <param name="route" value="$(arg world)"/>
     <param name="stop_and_scan" value="$(arg stop_and_scan)"/>

@@ -14,7 +14,10 @@
   <arg name="spawn_x" default=""/>
   <arg name="spawn_y" default=""/>
   <arg name="spawn_yaw" default=""/>
-  <!-- true: no added odometry noise -->
+  <!-- The wheel odometry's error: ideal | low | realistic (what wheel odometry on a real floor does:
+       2 % distance, 0.8 deg/m yaw drift) | bad (about three times that); README, "Odometry levels" -->
+  <arg name="odometry_noise" default="realistic"/>
+  <!-- true: no added odometry noise (as odometry_noise:=ideal) -->
   <arg name="ideal_odometry" default="false"/>
   <!-- encoders: integrate the wheels (with the noise of config/simulator.yaml); world: the true pose,
        as Gazebo's diff drive with odometrySource world (the thesis's setting) -->
@@ -38,6 +41,7 @@
     <param name="spawn_y" value="$(arg spawn_y)"/>
     <param name="spawn_yaw" value="$(arg spawn_yaw)"/>
     <param name="ideal_odometry" value="$(arg ideal_odometry)"/>
+    <param name="odometry_level" value="$(arg odometry_noise)"/>
     <param name="odometry_source" value="$(arg odometry_source)"/>
     <param name="laser/range_noise_stddev" value="$(arg laser_noise)"/>
     <param name="laser/rolling_scan" value="$(arg rolling_scan)"/>

@@ -2,7 +2,8 @@
 """make demo: simulator + mapping + route driver on a shipped world, headless, through
 ROS (roslaunch demo.launch); then maps/<world>.yaml and .png and a short summary.
 
-    python tools/demo.py [--world willow_garage] [--preset default] [--odometry world|encoders]
+    python tools/demo.py [--world willow_garage] [--preset default] [--odometry encoders|world]
+                         [--odometry-noise ideal|low|realistic|bad]
 """
 import argparse
 import os
@@ -12,7 +13,7 @@ import sys
 import time
 
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
-INTERESTING = re.compile(r"driving route|simulating world|data_handle: preset|route .* finished|map saved|"
+INTERESTING = re.compile(r"driving route|simulating world|data_handle: (mapping|localization)|loop closed|record_trajectory|trajectory of|route .* finished|map saved|"
                          r"\[data_handle\]|ERROR|FATAL|Traceback|error", re.IGNORECASE)
 
 
@@ -20,17 +21,24 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--world", default="willow_garage")
     p.add_argument("--preset", default="default")
-    p.add_argument("--odometry", choices=("world", "encoders"), default="world",
-                   help="world: perfect odometry as in the thesis (default); encoders: noisy wheel odometry")
+    p.add_argument("--odometry", choices=("world", "encoders"), default="encoders",
+                   help="encoders: the wheel odometry, with --odometry-noise (default); world: the true pose, as the "
+                        "thesis's Gazebo")
+    p.add_argument("--odometry-noise", choices=("ideal", "low", "realistic", "bad"), default="realistic",
+                   help="the wheel odometry's error (README, 'Odometry levels'; default: %(default)s)")
     p.add_argument("--timeout", type=float, default=1200.0, help="seconds before giving up (default: %(default)s)")
     p.add_argument("--verbose", action="store_true", help="show all of roslaunch's output")
     args = p.parse_args()
     maps = os.path.join(ROOT, "maps")
     os.makedirs(maps, exist_ok=True)
     target = os.path.join(maps, args.world + ".yaml")
+    estimate, truth = os.path.join(maps, args.world + ".tum"), os.path.join(maps, args.world + ".truth.tum")
+    for stale in (estimate, truth):
+        if os.path.exists(stale):
+            os.remove(stale)
     command = ["roslaunch", "ndt2d_mapping", "demo.launch", "world:=" + args.world, "preset:=" + args.preset,
-               "odometry_source:=" + args.odometry,
-               "save_path:=" + target]
+               "odometry_source:=" + args.odometry, "odometry_noise:=" + args.odometry_noise,
+               "save_path:=" + target, "trajectory_file:=" + estimate, "truth_file:=" + truth]
     print("$ " + " ".join(command), flush=True)
     started = time.monotonic()
     before = os.stat(target).st_mtime if os.path.exists(target) else None
@@ -58,7 +66,8 @@ def main() -> int:
 
     loaded = load_map(target)
     stats = loaded.statistics
-    print("\ndemo finished in {:.0f} s: {} (preset {})".format(wall, args.world, args.preset))
+    print("\ndemo finished in {:.0f} s: {} (preset {}, odometry {}{})".format(
+        wall, args.world, args.preset, args.odometry, "" if args.odometry == "world" else ", " + args.odometry_noise))
     print("  map: {}  picture: {}".format(os.path.relpath(target, ROOT),
                                            os.path.relpath(os.path.splitext(target)[0] + ".png", ROOT)))
     print("  cells: {:,} ({:,} drawn), points: {:,}, scans used: {:,} of {:,}".format(
@@ -70,6 +79,22 @@ def main() -> int:
             stats["map_bytes"], " x ".join(str(v) for v in stats.get("extent_m", [])), grid_bytes,
             grid_bytes / max(1, stats["map_bytes"])))
     print(table(evaluate_against_world(target, args.world), TRUTH_ROWS, "  scores against the true walls:"))
+    slam = stats.get("slam")
+    if slam:
+        print("  SLAM: {} keyframes ({:,} bytes), {} scans matched, {} failed matches, {} degenerate, {} loop closures "
+              "kept ({} removed)".format(slam["keyframes"], slam["keyframe_bytes"], slam["scans_matched"],
+                                         slam["failed_matches"], slam["degenerate"], slam["loops_closed"],
+                                         slam["loops_removed"]))
+    if os.path.exists(estimate) and os.path.exists(truth):
+        from ndt2d_mapping.trajectory import evaluate, read_tum
+
+        # The map frame starts at the odometry's, which starts at the spawn pose in the world:
+        # the trajectory is compared as it is, without alignment.
+        result = evaluate(read_tum(truth), read_tum(estimate), max_diff=0.05, align=False)
+        every = result.relations[-1]
+        print("  trajectory against the simulator's truth ({} poses): ATE {:.3f} m (max {:.3f} m), relation error "
+              "{:.3f} m / {:.2f} deg".format(result.association.matched, result.absolute.rmse, result.absolute.max,
+                                            every.translation_mean, every.rotation_mean_deg))
     return 0
 
 

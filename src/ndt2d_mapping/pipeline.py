@@ -44,6 +44,78 @@ Lookup = Callable[[str, str, float], Transform]     # (fixed frame, frame, time 
 
 
 @dataclass(frozen=True)
+class NodeConfig:
+    """The data_handle node's own parameters (the private parameters that are not mapping
+    keys), read once and validated; the defaults live here (README, "Parameters")."""
+
+    preset: str = "default"               # a preset of config/presets, or a preset YAML path
+    mode: str = MAPPING                   # mapping | localization (needs map_file)
+    map_frame: str = "map"                # the map's frame: /map, ~markers, ~pose, ~trajectory
+    odom_frame: str = "odom"              # the odometry frame: laser poses are looked up in it
+    base_frame: str = "base_footprint"    # the robot frame (~pose, ~initialpose, pose_source odom)
+    publish_map_to_odom: bool = True      # publish tf map -> odom (false: another node does)
+    transform_publish_period: float = 0.05    # s between tf map -> odom messages (20 Hz)
+    transform_tolerance: float = 0.1      # s the map -> odom stamp is dated ahead (as gmapping's tf_delay)
+    map_file: str = ""                    # a saved map to continue (or to localize in)
+    save_path: str = "ndt_map.yaml"       # where ~save_map and shutdown write (default: map_file if set)
+    save_on_shutdown: bool = True
+    trajectory_file: str = ""             # on shutdown, the robot's trajectory (every scan) as TUM here
+    show_window: bool = True              # matplotlib map window (Agg + PNG snapshots without a display)
+    window_rate: float = 2.0              # Hz, map window refresh
+    snapshot_period: float = 10.0         # s between PNG snapshots without a display (0: none)
+    marker_rate: float = 2.0              # Hz, ~markers (changed cells only)
+    pose_graph_rate: float = 1.0          # Hz, ~pose_graph and ~trajectory
+    map_rate: float = 0.5                 # Hz, /map
+    map_resolution: float = 0.05          # m per /map pixel
+    diagnostics_rate: float = 1.0         # Hz, /diagnostics
+    transform_timeout: float = 0.3        # s to wait for tf at a scan's times before skipping it
+    max_odom_jump: float = 0.5            # m (or rad) between /odom messages reported as a jump
+    max_tilt: float = 0.0873              # rad (5°): scans whose laser plane leans more are skipped
+
+    def pipeline(self) -> "PipelineConfig":
+        return PipelineConfig(self.map_frame, self.odom_frame, self.base_frame, self.publish_map_to_odom, self.mode,
+                              self.max_tilt, self.max_odom_jump)
+
+
+NODE_KEYS = frozenset(NodeConfig.__dataclass_fields__)
+_POSITIVE = ("transform_publish_period", "transform_tolerance", "window_rate", "marker_rate", "pose_graph_rate",
+             "map_rate", "map_resolution", "diagnostics_rate", "transform_timeout", "max_odom_jump", "max_tilt")
+
+
+def node_config_from_dict(values: Dict[str, object]) -> NodeConfig:
+    """A :class:`NodeConfig` from the node's parameters (unknown keys are an error, every
+    value checked; the message names the parameter)."""
+    unknown = set(values) - NODE_KEYS
+    if unknown:
+        raise ConfigError("unknown node parameter(s): {}".format(", ".join("~" + k for k in sorted(unknown))))
+    fields_ = {}
+    defaults = NodeConfig()
+    for key, value in values.items():
+        default = getattr(defaults, key)
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError("parameter '~{}' must be true or false, got {!r}".format(key, value))
+        elif isinstance(default, float):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError("parameter '~{}' must be a number, got {!r}".format(key, value))
+            value = float(value)
+        else:
+            value = str(value)
+        fields_[key] = value
+    config = NodeConfig(**fields_)
+    for key in _POSITIVE:
+        if not getattr(config, key) > 0:
+            raise ConfigError("parameter '~{}' must be positive, got {!r}".format(key, getattr(config, key)))
+    if config.snapshot_period < 0:
+        raise ConfigError("parameter '~snapshot_period' must be >= 0, got {!r}".format(config.snapshot_period))
+    if config.mode not in MODES:
+        raise ConfigError("parameter '~mode' must be mapping or localization, got {!r}".format(config.mode))
+    if config.mode == LOCALIZATION and not config.map_file:
+        raise ConfigError("parameter '~mode: localization' needs '~map_file', the map to localize in")
+    return config
+
+
+@dataclass(frozen=True)
 class PipelineConfig:
     """The node's own parameters that the pipeline needs (read once, validated)."""
 
@@ -171,6 +243,7 @@ class ScanPipeline:
         self.skipped: Dict[str, int] = {}
         self.localized = 0
         self.last_processing = 0.0
+        self.laser_frame: Optional[str] = None                 # the frame of the scans seen
         if session.slam:
             correction = session.mapper.estimator.map_to_odom
             if session.mapper.estimator._saved_map_to_odom is not None:
@@ -205,6 +278,7 @@ class ScanPipeline:
             validate_scan(scan)
         except ScanRejected as rejected:
             return self._skip(rejected.reason)
+        self.laser_frame = scan.frame_id
         try:
             poses, tilt = self.scan_poses(scan)
         except (LookupError, PoseOutOfRange):
@@ -286,38 +360,48 @@ class ScanPipeline:
 
     # ------------------------------------------------------------------ the user's pose
     def set_initial_pose(self, pose, covariance: Optional[np.ndarray] = None) -> None:
-        """RViz's "2D Pose Estimate" (``~initialpose``): the laser... given for the robot's
-        base frame, so the laser's mounting offset is applied here."""
+        """RViz's "2D Pose Estimate" (``~initialpose``): the base frame's pose (3,) in the
+        map frame with its covariance (3, 3).  Localization restarts from it; SLAM
+        continues the map from it (as after a reboot: the odometry restarted)."""
         pose = np.asarray(pose, dtype=float)
-        try:
-            offset = np.asarray(self.laser_offset(self._laser_frame or "laser"))
-        except (LookupError, PoseOutOfRange):
-            offset = np.zeros(3)
+        offset = np.zeros(3)
+        if self.laser_frame is not None:
+            try:
+                offset = np.asarray(self.laser_offset(self.laser_frame))
+            except (LookupError, PoseOutOfRange):
+                pass
         laser = se2.compose(pose, offset)
+        valid = covariance is not None and covariance[0, 0] > 0 and covariance[2, 2] > 0
         with self.lock:
             if self.config.mode == LOCALIZATION:
-                stddev = None
-                if covariance is not None:
-                    stddev = covariance
-                self.localizer.set_pose(laser, stddev)
-                self.localizer._odom = None
+                self.localizer.set_pose(laser, covariance if valid else None)
             elif self.session.slam:
-                xy = math.sqrt(covariance[0, 0]) if covariance is not None and covariance[0, 0] > 0 else 0.5
-                yaw = math.sqrt(covariance[2, 2]) if covariance is not None and covariance[2, 2] > 0 else 0.26
+                xy = math.sqrt(max(covariance[0, 0], covariance[1, 1])) if valid else 0.5
+                yaw = math.sqrt(covariance[2, 2]) if valid else math.radians(15.0)
                 self.session.mapper.estimator.relocalize(laser, xy, yaw)
-
-    _laser_frame: Optional[str] = None
 
     # ------------------------------------------------------------------ for the publishers
     def robot_pose(self) -> Optional[np.ndarray]:
         """The base frame's pose in the map frame (the laser pose moved back by its mounting)."""
-        if self.pose is None or self._laser_frame is None:
+        if self.pose is None or self.laser_frame is None:
             return None if self.pose is None else self.pose.copy()
         try:
-            offset = np.asarray(self.laser_offset(self._laser_frame))
+            offset = np.asarray(self.laser_offset(self.laser_frame))
         except (LookupError, PoseOutOfRange):
             return self.pose.copy()
         return se2.compose(self.pose, se2.inverse(offset))
+
+    def robot_trajectory(self) -> Tuple[np.ndarray, np.ndarray]:
+        """(stamps (S,), base-frame poses (S, 3) in the map frame) of every scan used (with
+        SLAM: at the optimised keyframe poses)."""
+        stamps, poses = self.session.mapper.trajectory()
+        if len(poses) and self.laser_frame is not None:
+            try:
+                offset = np.asarray(self.laser_offset(self.laser_frame))
+                poses = se2.compose(poses, se2.inverse(offset))
+            except (LookupError, PoseOutOfRange):
+                pass
+        return stamps, poses
 
     def pose_graph(self) -> Optional[Tuple[np.ndarray, List[Tuple[int, int, str]]]]:
         """(keyframe poses (K, 3), [(i, j, kind)] of the active edges) with SLAM, else None."""

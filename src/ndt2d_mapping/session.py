@@ -109,6 +109,12 @@ class MappingSession:
         }
         if bounds is not None:
             out["extent_m"] = [round(bounds[2] - bounds[0], 2), round(bounds[3] - bounds[1], 2)]
+        if self.slam:
+            slam = self.mapper.estimator.stats
+            out["slam"] = {"keyframes": slam.keyframes, "keyframe_bytes": self.mapper.estimator.keyframes.nbytes,
+                           "scans_matched": slam.matched, "scans_predicted": slam.predicted,
+                           "failed_matches": sum(slam.failed.values()), "degenerate": slam.degenerate,
+                           "loops_closed": slam.loops_closed, "loops_removed": slam.loops_removed}
         return out
 
     def save(self, path: str, png: bool = True, occupancy: bool = True, title: Optional[str] = None,

@@ -58,6 +58,10 @@ class MapFigure:
         self.edges = edges
         self.collection = None
         self.path_line, = self.ax.plot([], [], "-", color="tab:orange", linewidth=1.0, label="path")
+        from matplotlib.collections import LineCollection
+
+        self.loop_lines = LineCollection([], colors="tab:red", linewidths=1.2, label="loop closures", zorder=3)
+        self.ax.add_collection(self.loop_lines)
         self.robot_marker = None
         self.status = self.ax.text(0.01, 0.99, "", transform=self.ax.transAxes, va="top", fontsize=8,
                                    bbox=dict(facecolor="white", alpha=0.7, edgecolor="none"))
@@ -77,10 +81,13 @@ class MapFigure:
         self.ax.set_ylim(y0, y1)
 
     def update(self, cells: CellArrays, pose: Optional[Sequence[float]] = None,
-               path: Optional[np.ndarray] = None, subtitle: str = "") -> None:
-        """Redraw: every ellipse, the robot at ``pose`` (x, y, yaw) and ``path`` (P, 2)."""
+               path: Optional[np.ndarray] = None, subtitle: str = "", loops=None) -> None:
+        """Redraw: every ellipse, the robot at ``pose`` (x, y, yaw), ``path`` (P, 2) and the
+        loop closures ``loops`` ([(xy of the old keyframe, xy of the new one)], red)."""
         if self.collection is not None:
             self.collection.remove()
+        if loops is not None:
+            self.loop_lines.set_segments([np.array([a, b]) for a, b in loops])
         offsets, widths, heights, angles = cells.ellipses(self.k)
         style = dict(facecolors=(*self.color, 0.25), edgecolors=(*self.color, 0.9), linewidths=0.6) if self.edges \
             else dict(facecolors=(*self.color, 0.55), edgecolors="none")
@@ -108,7 +115,8 @@ class MapFigure:
         self.status.set_text(subtitle)
 
     def _dynamic(self):
-        return [a for a in (self.collection, self.path_line, self.robot_marker, self.status) if a is not None]
+        return [a for a in (self.collection, self.path_line, self.loop_lines, self.robot_marker, self.status)
+                if a is not None]
 
     def draw_truth(self, segments: np.ndarray, circles: np.ndarray = None, color="0.55") -> None:
         """Draw the true surfaces under the map: (S, 4) segments and (M, 3) circles."""

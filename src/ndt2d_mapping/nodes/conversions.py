@@ -151,3 +151,129 @@ def checked_transform(msg) -> TransformStamped:
     out.transform.rotation.x, out.transform.rotation.y, out.transform.rotation.z, out.transform.rotation.w = \
         r.x, r.y, r.z, r.w
     return out
+
+
+# ---------------------------------------------------------------------- the data_handle node's outputs
+def pose_msg_fields(pose_msg, pose) -> None:
+    """Fill a geometry_msgs/Pose from (x, y, yaw)."""
+    pose_msg.position.x, pose_msg.position.y = float(pose[0]), float(pose[1])
+    pose_msg.orientation = yaw_to_quaternion(float(pose[2]))
+
+
+def pose_with_covariance_msg(stamp_time, frame_id: str, pose, covariance) -> "PoseWithCovarianceStamped":
+    """(x, y, yaw) and its 3×3 covariance → geometry_msgs/PoseWithCovarianceStamped (6×6:
+    z, roll and pitch unknown, 1e6)."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    msg = PoseWithCovarianceStamped()
+    msg.header.stamp = stamp_time
+    msg.header.frame_id = frame_id
+    pose_msg_fields(msg.pose.pose, pose)
+    full = np.diag([0.0, 0.0, 1e6, 1e6, 1e6, 0.0])
+    index = [0, 1, 5]
+    full[np.ix_(index, index)] = np.asarray(covariance, dtype=float)
+    msg.pose.covariance = full.reshape(36).tolist()
+    return msg
+
+
+def pose_from_pose_with_covariance(msg) -> Tuple[np.ndarray, np.ndarray]:
+    """geometry_msgs/PoseWithCovarianceStamped → ((x, y, yaw), 3×3 covariance of x, y,
+    yaw), checked (InputRejected if not finite or not a rotation)."""
+    p = msg.pose.pose
+    q = p.orientation
+    yaw = yaw_of_quaternion(q.x, q.y, q.z, q.w, "initial pose orientation")
+    pose = np.array([p.position.x, p.position.y, yaw], dtype=float)
+    covariance = np.asarray(msg.pose.covariance, dtype=float)
+    if not is_finite(*pose) or len(covariance) != 36 or not np.isfinite(covariance).all():
+        raise InputRejected(BAD_POSE, "initial pose or covariance not finite")
+    covariance = covariance.reshape(6, 6)[np.ix_([0, 1, 5], [0, 1, 5])]
+    return pose, covariance
+
+
+def ellipse_markers(cells, k: float, frame_id: str, stamp_time, delete_all: bool = False):
+    """visualization_msgs/MarkerArray: a flat cylinder per cell (its k·σ ellipse, id = the
+    cell's slot); first a DELETEALL when the map was rebuilt (the slots changed)."""
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    array = MarkerArray()
+    if delete_all:
+        clear = Marker()
+        clear.header.frame_id = frame_id
+        clear.header.stamp = stamp_time
+        clear.ns = "ndt_cells"
+        clear.action = Marker.DELETEALL
+        array.markers.append(clear)
+    offsets, widths, heights, angles = cells.ellipses(k)
+    for i in range(len(cells)):
+        m = Marker()
+        m.header.frame_id = frame_id
+        m.header.stamp = stamp_time
+        m.ns = "ndt_cells"
+        m.id = int(cells.slots[i])
+        m.type = Marker.CYLINDER
+        m.action = Marker.ADD
+        m.pose.position.x, m.pose.position.y = float(offsets[i, 0]), float(offsets[i, 1])
+        m.pose.orientation = yaw_to_quaternion(math.radians(float(angles[i])))
+        m.scale.x, m.scale.y, m.scale.z = float(widths[i]), float(heights[i]), 0.02
+        m.color.r, m.color.g, m.color.b, m.color.a = 0.12, 0.35, 0.75, 0.6
+        array.markers.append(m)
+    return array
+
+
+def pose_graph_markers(poses: np.ndarray, edges, frame_id: str, stamp_time):
+    """The pose graph as a MarkerArray: keyframes (points), odometry edges (grey lines),
+    loop closures (red lines)."""
+    from geometry_msgs.msg import Point
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    def marker(ns: str, kind: int, scale: float, rgba) -> Marker:
+        m = Marker()
+        m.header.frame_id = frame_id
+        m.header.stamp = stamp_time
+        m.ns, m.id, m.type, m.action = ns, 0, kind, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = scale
+        m.color.r, m.color.g, m.color.b, m.color.a = rgba
+        return m
+
+    points = [Point(float(x), float(y), 0.05) for x, y, _ in poses]
+    keyframes = marker("keyframes", Marker.SPHERE_LIST, 0.08, (0.1, 0.6, 0.2, 0.9))
+    keyframes.points = points
+    odometry = marker("odometry_edges", Marker.LINE_LIST, 0.02, (0.4, 0.4, 0.4, 0.8))
+    loops = marker("loop_edges", Marker.LINE_LIST, 0.04, (0.9, 0.1, 0.1, 0.9))
+    for i, j, kind in edges:
+        (loops if kind == "loop" else odometry).points.extend([points[i], points[j]])
+    return MarkerArray([keyframes, odometry, loops])
+
+
+def path_msg(poses: np.ndarray, frame_id: str, stamp_time):
+    """(P, 3) poses → nav_msgs/Path."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path
+
+    msg = Path()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp_time
+    for pose in poses:
+        item = PoseStamped()
+        item.header.frame_id = frame_id
+        item.header.stamp = stamp_time
+        pose_msg_fields(item.pose, pose)
+        msg.poses.append(item)
+    return msg
+
+
+def occupancy_grid_msg(grid, frame_id: str, stamp_time):
+    """``ndt2d_mapping.occupancy.OccupancyGrid`` → nav_msgs/OccupancyGrid."""
+    from nav_msgs.msg import OccupancyGrid
+
+    msg = OccupancyGrid()
+    msg.header.stamp = stamp_time
+    msg.header.frame_id = frame_id
+    msg.info.map_load_time = stamp_time
+    msg.info.resolution = grid.resolution
+    msg.info.width, msg.info.height = grid.width, grid.height
+    msg.info.origin.position.x, msg.info.origin.position.y = grid.origin
+    msg.info.origin.orientation.w = 1.0
+    msg.data = grid.data.reshape(-1).tolist()
+    return msg

@@ -1,25 +1,26 @@
-"""``data_handle`` node: builds the NDT map from ``/laser`` and ``/odom``.
+"""``data_handle`` node: the NDT map (and SLAM) from ``/laser``, ``/odom`` and tf.
 
-The thesis's classes, thin where they touch ROS:
+The thesis's classes, thin where they touch ROS; the logic is the rospy-free
+:class:`~ndt2d_mapping.pipeline.ScanPipeline` (as tf2_ros's listener only feeds
+``BufferCore``):
 
-* :class:`OdometryHandler` - ``/odom``: the current pose and twist, a short history
-  (for gating and the thesis's "latest odometry"), odometry jumps reported;
-* :class:`LaserHandler` - ``/laser``: beam count and angles from the messages, a queue
-  that a worker drains, so callbacks never block;
-* :class:`Robot` - the pipeline: laser pose per ray (tf, or the latest odometry),
-  gating, scan → points → cells (``ndt2d_mapping.mapping.Mapper``), outputs;
+* :class:`OdometryHandler` - ``/odom`` into the pipeline's odometry history (gating, the
+  thesis's "latest odometry"), odometry jumps reported;
+* :class:`LaserHandler` - ``/laser``: a bounded queue a worker drains, so callbacks
+  never block and a fast laser costs dropped (counted) scans, never a growing queue;
+* :class:`Robot` - the node: tf lookups for the pipeline, the outputs, the services;
 * ``GridCell`` - in ``ndt2d_mapping.ndt``.
 
-Publishes ``~markers`` (visualization_msgs/MarkerArray: an ellipse per cell, only
-changed cells re-sent), ``/map`` (nav_msgs/OccupancyGrid from the NDT map) and
-``/diagnostics`` (cells, points, scans used and skipped by reason, processing time).
-Service ``~save_map`` (std_srvs/Trigger).  The map is saved on shutdown.
+Publishes tf ``map → odom`` (20 Hz, future-dated by ``~transform_tolerance``),
+``~markers`` (an ellipse per cell), ``~pose_graph`` (keyframes, odometry and loop edges),
+``~pose`` (PoseWithCovarianceStamped), ``~trajectory`` (nav_msgs/Path), ``/map``
+(OccupancyGrid) and ``/diagnostics``.  Subscribes ``~initialpose`` and ``/initialpose``
+(RViz's "2D Pose Estimate").  Service ``~save_map``.  The map is saved on shutdown.
 
 Every message is untrusted (README, "Security"): scans, odometry and transforms pass
 the rules of :mod:`ndt2d_mapping.validation` (through ``conversions``) or are skipped
-and counted; the scan queue is bounded (the oldest dropped and counted); warnings are
-throttled; ``save_path`` is checked at start, and a map that cannot be written there
-goes to a fallback folder named in the log.
+and counted; warnings are throttled; ``save_path`` is checked at start, and a map that
+cannot be written there goes to a fallback folder named in the log.
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ import os
 import sys
 import threading
 import time
+from dataclasses import replace
 from typing import Optional
 
 import numpy as np
@@ -36,93 +38,52 @@ import rospkg
 import rospy
 import tf2_ros
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid as OccupancyGridMsg
 from nav_msgs.msg import Odometry as OdometryMsg
+from nav_msgs.msg import Path as PathMsg
+from rospy.numpy_msg import numpy_msg
 from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Trigger, TriggerResponse
-from rospy.numpy_msg import numpy_msg
 from visualization_msgs.msg import Marker, MarkerArray
 
-from ..errors import ConfigError, InputRejected, MapFileError, WriteRefused
-from ..mapping import DEFAULT_PRESET, NO_POSE, load_preset, ray_poses
-from ..ndt import NDTConfig
-from ..poses import PoseHistory, PoseOutOfRange
-from ..safe_write import fallback_path, target_problem
-from ..scan import validate_scan
-from ..session import MappingSession
-from ..mapfile import refuse_replacing_map
+from .. import se2
+from ..errors import ConfigError, InputRejected, MapFileError
+from ..mapfile import load_map, refuse_replacing_map
+from ..mapping import MAPPING_KEYS, load_preset
 from ..occupancy import raster_bounds, render_occupancy
-from ..validation import (DROPPED, MAX_BEAMS, MAX_MAP_MESSAGE_PIXELS, MAX_QUEUED_SCANS, TOO_MANY_BEAMS,
-                          check_stamp_window, printable)
+from ..pipeline import LOCALIZATION, NODE_KEYS, NodeConfig, OdometryTracker, ScanPipeline, node_config_from_dict
+from ..poses import PoseOutOfRange
+from ..safe_write import fallback_path, target_problem
+from ..session import MappingSession
+from ..validation import MAX_BEAMS, MAX_MAP_MESSAGE_PIXELS, MAX_QUEUED_SCANS, check_stamp_window, printable
 from . import conversions
-from .conversions import quaternion_to_yaw
 from .tf_input import CheckedTransformListener
 
 TF_CACHE_TIME = 30.0        # s of transforms the tf buffer keeps
 MAX_MARKERS_PER_MESSAGE = 10_000
-
-_MAPPING_KEYS = set(NDTConfig.__dataclass_fields__) | {
-    "pose_source", "gating", "gating_linear_speed", "gating_angular_speed", "ellipse_sigma", "max_range"}
-NODE_DEFAULTS = {
-    "preset": DEFAULT_PRESET,       # a preset of config/presets, or a preset YAML path
-    "map_frame": "odom",            # fixed frame the map is built in (tf lookups, /map, markers)
-    "map_file": "",                 # a saved map to continue; empty = start empty
-    "save_path": "ndt_map.yaml",    # where ~save_map and shutdown write (default: map_file if set)
-    "save_on_shutdown": True,
-    "show_window": True,            # matplotlib map window (Agg + PNG snapshots without a display)
-    "window_rate": 2.0,             # Hz, map window refresh
-    "snapshot_period": 10.0,        # s between PNG snapshots when there is no display (0: none)
-    "marker_rate": 2.0,             # Hz, ~markers (changed cells only)
-    "map_rate": 0.5,                # Hz, /map
-    "map_resolution": 0.05,         # m per /map pixel
-    "diagnostics_rate": 1.0,        # Hz, /diagnostics
-    "transform_timeout": 0.3,       # s to wait for tf at a scan's times before skipping it
-    "max_odom_jump": 0.5,           # m (or rad) between consecutive /odom messages reported as a jump
-    "base_frame": "base_footprint", # the robot frame /odom reports (pose_source: odom)
-}
+MAX_PATH_POSES = 10_000     # poses of one ~trajectory message (thinned beyond)
 
 
 class OdometryHandler:
-    """/odom: the current pose and twist, and a short history of both."""
+    """/odom → the pipeline's odometry tracker (validated; jumps and rejects counted)."""
 
-    def __init__(self, max_jump: float, topic: str = "odom"):
-        self.history = PoseHistory(max_age=10.0)
-        self.max_jump = max_jump
-        self.jumps = 0
+    def __init__(self, tracker: OdometryTracker, topic: str = "odom"):
+        self.tracker = tracker
         self.rejected = 0
-        self.frame_id = None
-        self._lock = threading.Lock()
-        self._last = None
         rospy.Subscriber(topic, OdometryMsg, self._on_odom, queue_size=200)
 
     def _on_odom(self, msg: OdometryMsg):
         try:
             t, pose, twist = conversions.odometry_from_msg(msg)
         except InputRejected as rejected:
-            with self._lock:
-                self.rejected += 1
+            self.rejected += 1
             rospy.logwarn_throttle(5.0, "ignoring /odom messages: {} ({} so far)".format(rejected, self.rejected))
             return
-        with self._lock:
-            self.frame_id = msg.header.frame_id
-            if self._last is not None:
-                last_t, last_pose = self._last
-                jump = math.hypot(pose[0] - last_pose[0], pose[1] - last_pose[1])
-                turn = abs(math.remainder(pose[2] - last_pose[2], 2 * math.pi))
-                if t >= last_t and (jump > self.max_jump or turn > self.max_jump):
-                    self.jumps += 1
-                    rospy.logwarn_throttle(5.0, "odometry jumped {:.2f} m / {:.2f} rad in {:.3f} s (at t={:.2f}); "
-                                                "map points around it may be misplaced".format(jump, turn, t - last_t, t))
-            self._last = (t, pose)
-            self.history.append(t, pose, twist)
-
-    def latest(self):
-        with self._lock:
-            return self.history.latest()
-
-    def max_speeds(self, t0: float, t1: float):
-        with self._lock:
-            return self.history.max_speeds(t0, t1)
+        jumped = self.tracker.add(t, pose, twist)
+        if jumped is not None:
+            rospy.logwarn_throttle(5.0, "odometry jumped {:.2f} m / {:.2f} rad in {:.3f} s (at t={:.2f}); "
+                                        "map points around it may be misplaced".format(*jumped, t))
 
 
 class LaserHandler:
@@ -137,8 +98,9 @@ class LaserHandler:
         self.max_queue = 0
         self.dropped = 0
         self.too_large = 0
+        self.received = 0
         self.beams = None
-        self.angle_span = None
+        self.frame_id = None
         self._lock = threading.Lock()
         rospy.Subscriber(topic, numpy_msg(LaserScan), self._on_scan, queue_size=100, buff_size=1 << 24)
 
@@ -150,11 +112,11 @@ class LaserHandler:
             return
         if self.beams != len(msg.ranges):
             self.beams = len(msg.ranges)
-            self.angle_span = msg.angle_increment * self.beams
             rospy.loginfo_throttle(10.0, "laser {}: {} beams, {:.1f} deg from {:.1f} deg, {} s per ray".format(
-                printable(msg.header.frame_id, 60), self.beams, math.degrees(self.angle_span),
+                printable(msg.header.frame_id, 60), self.beams, math.degrees(msg.angle_increment * self.beams),
                 math.degrees(msg.angle_min), msg.time_increment))
         with self._lock:
+            self.received += 1
             if len(self.queue) >= self.capacity:
                 self.queue.popleft()
                 self.dropped += 1
@@ -171,30 +133,33 @@ class LaserHandler:
 
 
 class Robot:
-    """The pipeline: poses for each scan, gating, mapping, and every output."""
+    """The node: the pipeline's tf lookups, its inputs, every output."""
 
-    def __init__(self, session: MappingSession, params: dict):
+    def __init__(self, session: MappingSession, params: NodeConfig, localizer=None):
         self.session = session
         self.params = params
         self.config = session.config
-        self.map_frame = params["map_frame"]
-        self.lock = threading.Lock()     # guards the session's grid against the readers
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(TF_CACHE_TIME))
         self.tf_listener = CheckedTransformListener(self.tf_buffer)
-        self.odometry = OdometryHandler(params["max_odom_jump"])
+        self.tf_broadcaster = tf2_ros.TransformBroadcaster()
+        self.pipeline = ScanPipeline(session, params.pipeline(), self._lookup, localizer=localizer)
+        self.lock = self.pipeline.lock
+        self.odometry = OdometryHandler(self.pipeline.odometry)
         self.laser = LaserHandler()
         self.markers_pub = rospy.Publisher("~markers", MarkerArray, queue_size=2, latch=True)
+        self.graph_pub = rospy.Publisher("~pose_graph", MarkerArray, queue_size=2, latch=True)
+        self.pose_pub = rospy.Publisher("~pose", PoseWithCovarianceStamped, queue_size=5)
+        self.path_pub = rospy.Publisher("~trajectory", PathMsg, queue_size=1, latch=True)
         self.map_pub = rospy.Publisher("/map", OccupancyGridMsg, queue_size=1, latch=True)
         self.diag_pub = rospy.Publisher("/diagnostics", DiagnosticArray, queue_size=5)
         rospy.Service("~save_map", Trigger, self._on_save)
-        self._static_offsets = {}
-        self._map_dirty = True
-        self._pending_markers = set()
-        self.last_pose = None
-        self.save_path = params["map_file"] or params["save_path"]
-        self.requested_save_path = self.save_path
+        for topic in ("~initialpose", "/initialpose"):
+            rospy.Subscriber(topic, PoseWithCovarianceStamped, self._on_initial_pose, queue_size=2)
+        self._graph_version = None
+        self._cpu_started = (time.process_time(), time.monotonic())
+        self.save_path = params.map_file if params.map_file and params.mode != LOCALIZATION else params.save_path
         problem = save_path_problem(self.save_path)
-        if problem:
+        if problem and params.save_on_shutdown:
             fallback = fallback_save_path(self.save_path)
             if fallback is None:
                 rospy.logerr("the map cannot be saved to {}: {}; nor to a fallback folder ({}): ~save_map and the "
@@ -204,90 +169,28 @@ class Robot:
                     self.save_path, problem, fallback))
                 self.save_path = fallback
 
-    # ------------------------------------------------------------------ poses
-    def _laser_offset(self, scan_frame: str, base_frame: str):
-        """The laser's fixed pose in the robot's base frame (from tf, cached)."""
-        key = (scan_frame, base_frame)
-        if key not in self._static_offsets:
-            if not self.tf_buffer._frameExists(scan_frame):   # no wait for a frame tf never heard of
-                raise PoseOutOfRange("tf knows no frame {}".format(printable(scan_frame, 60)))
-            t = self.tf_buffer.lookup_transform(base_frame, scan_frame, rospy.Time(0), rospy.Duration(1.0))
-            tr = t.transform
-            self._static_offsets[key] = (tr.translation.x, tr.translation.y, quaternion_to_yaw(tr.rotation))
-        return self._static_offsets[key]
-
-    def _poses_from_tf(self, scan) -> np.ndarray:
-        """Laser pose per ray from tf at the first, middle and last ray's times,
-        interpolated between them (the sweep lasts a tenth of a second)."""
-        timeout = rospy.Duration(self.params["transform_timeout"])
-        if not self.tf_buffer._frameExists(scan.frame_id):   # waiting for a frame tf never heard of is wasted
-            raise PoseOutOfRange("tf knows no frame {}".format(printable(scan.frame_id, 60)))
-        last = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
-        # No transform can come for a time long gone from tf's cache, or far ahead of the clock.
-        check_stamp_window(min(scan.stamp, last), max(scan.stamp, last), rospy.Time.now().to_sec(),
-                           TF_CACHE_TIME, 10.0 + self.params["transform_timeout"])
-        times = [scan.stamp] if scan.time_increment == 0 else [scan.stamp, (scan.stamp + last) / 2, last]
-        history = PoseHistory()
-        for t in times:
-            tf = self.tf_buffer.lookup_transform(self.map_frame, scan.frame_id, conversions.ros_time(t), timeout)
-            tr = tf.transform
-            history.append(t, (tr.translation.x, tr.translation.y, quaternion_to_yaw(tr.rotation)))
-        return ray_poses(scan, history)
-
-    def _pose_from_odometry(self, scan) -> np.ndarray:
-        """The thesis: the latest odometry when the scan is processed, for every ray."""
-        latest = self.odometry.latest()
-        if latest is None:
-            raise PoseOutOfRange("no /odom received yet")
-        _, pose, _ = latest
-        ox, oy, oyaw = self._laser_offset(scan.frame_id, self.params["base_frame"])
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        return np.array([pose[0] + c * ox - s * oy, pose[1] + s * ox + c * oy, pose[2] + oyaw])
-
-    # ------------------------------------------------------------------ the pipeline
-    def process(self, msg: LaserScan) -> Optional[str]:
-        mapper = self.session.mapper
+    # ------------------------------------------------------------------ tf for the pipeline
+    def _lookup(self, fixed: str, frame: str, seconds: float):
+        """(x, y, yaw, tilt) of ``frame`` in ``fixed`` at ``seconds`` (0: the latest)."""
+        if not self.tf_buffer._frameExists(frame):   # no wait for a frame tf never heard of
+            raise PoseOutOfRange("tf knows no frame {}".format(printable(frame, 60)))
+        timeout = rospy.Duration(self.params.transform_timeout if seconds else 1.0)
+        if seconds:
+            # No transform can come for a time long gone from tf's cache, or far ahead of the clock.
+            check_stamp_window(seconds, seconds, rospy.Time.now().to_sec(), TF_CACHE_TIME,
+                               10.0 + self.params.transform_timeout)
+            when = conversions.ros_time(seconds)
+        else:
+            when = rospy.Time(0)
         try:
-            scan = conversions.scan_from_msg(msg)
-            validate_scan(scan)   # before any of its times reaches tf2 or rospy.Time
-        except InputRejected as rejected:
-            with self.lock:
-                mapper.skip(rejected.reason)
-            rospy.logwarn_throttle(5.0, "skipping a scan at t={:.2f}: {}".format(msg.header.stamp.to_sec(), rejected))
-            return rejected.reason
-        try:
-            if self.config.pose_source == "tf":
-                poses = self._poses_from_tf(scan)
-            else:
-                poses = self._pose_from_odometry(scan)
-        except InputRejected as rejected:
-            with self.lock:
-                mapper.skip(rejected.reason)
-            rospy.logwarn_throttle(5.0, "skipping a scan of {}: {}".format(printable(scan.frame_id, 60), rejected))
-            return rejected.reason
-        except (tf2_ros.TransformException, PoseOutOfRange) as error:
-            with self.lock:
-                mapper.skip(NO_POSE)
-            rospy.logwarn_throttle(5.0, "skipping a scan at t={:.2f}: no pose of {} in {!r}: {}".format(
-                scan.stamp, printable(scan.frame_id, 60), self.map_frame, error))
-            return NO_POSE
-        last_time = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
-        motion = self.odometry.max_speeds(scan.stamp, max(last_time, scan.stamp)) if self.config.gating != "none" else None
-        if motion is not None and not all(math.isfinite(v) for v in motion):
-            with self.lock:
-                mapper.skip(NO_POSE)
-            rospy.logwarn_throttle(5.0, "skipping a scan: no odometry covers t={:.2f} for gating".format(scan.stamp))
-            return NO_POSE
-        with self.lock:
-            reason = mapper.integrate(scan, poses, motion)
-            if reason is None:
-                self._map_dirty = True
-                self._pending_markers.update(mapper.grid.pop_changed().tolist())
-            pose = poses if np.ndim(poses) == 1 else poses[-1]
-            self.last_pose = tuple(pose)
-            self.session.record_pose(pose)
-        return reason
+            tr = self.tf_buffer.lookup_transform(fixed, frame, when, timeout).transform
+        except tf2_ros.TransformException as error:
+            raise PoseOutOfRange(str(error)) from None
+        q = tr.rotation
+        return (tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(q),
+                se2.quaternion_tilt(q.x, q.y, q.z, q.w))
 
+    # ------------------------------------------------------------------ the worker
     def work(self):
         """Drain the laser queue until shutdown (runs in its own thread)."""
         while not rospy.is_shutdown():
@@ -297,88 +200,169 @@ class Robot:
                 self.laser.event.clear()
                 continue
             try:
-                self.process(msg)
+                scan = conversions.scan_from_msg(msg)
+                outcome = self.pipeline.process(scan)
+            except InputRejected as rejected:
+                self.pipeline._skip(rejected.reason)
+                rospy.logwarn_throttle(5.0, "skipping a scan at t={:.2f}: {}".format(msg.header.stamp.to_sec(),
+                                                                                    rejected))
+                continue
             except Exception as error:  # noqa: BLE001 - a bad scan must not kill the mapper
                 rospy.logerr_throttle(5.0, "error while mapping a scan (it is skipped): {}".format(
                     printable(repr(error), 300)))
-                with self.lock:
-                    self.session.mapper.skip("error")
+                self.pipeline._skip("error")
+                continue
+            if outcome.reason is not None:
+                rospy.logwarn_throttle(10.0, "skipping scans of {}: {} (see /diagnostics for counts)".format(
+                    printable(scan.frame_id, 60), outcome.reason))
+                if outcome.pose is None:
+                    continue
+            if outcome.loop_closed:
+                rospy.loginfo("loop closed ({} so far)".format(self.session.mapper.estimator.stats.loops_closed))
+            self.publish_pose(msg.header.stamp)
+
+    def publish_transform_loop(self):
+        """tf map → odom at a steady rate, future-dated (runs in its own thread; it never
+        waits for the mapper: the correction is read as one tuple)."""
+        if not self.params.publish_map_to_odom:
+            return
+        period = self.params.transform_publish_period
+        rate = rospy.Rate(1.0 / period)
+        while not rospy.is_shutdown():
+            now = rospy.Time.now()
+            if not now.is_zero():
+                stamp = (now + rospy.Duration(self.params.transform_tolerance)).to_sec()
+                try:
+                    msg = conversions.transform_msg(stamp, self.params.map_frame, self.params.odom_frame,
+                                                    self.pipeline.map_to_odom)
+                    self.tf_broadcaster.sendTransform(msg)
+                except InputRejected:
+                    pass
+            try:
+                rate.sleep()
+            except rospy.ROSInterruptException:
+                return
+            except rospy.ROSTimeMovedBackwardsException:
+                continue
 
     # ------------------------------------------------------------------ outputs
+    def publish_pose(self, stamp):
+        pose = self.pipeline.robot_pose()
+        if pose is None:
+            return
+        msg = conversions.pose_with_covariance_msg(stamp, self.params.map_frame, pose, self.pipeline.pose_covariance)
+        self.pose_pub.publish(msg)
+
     def publish_markers(self):
+        pipeline = self.pipeline
         with self.lock:
-            slots = np.array(sorted(self._pending_markers), dtype=np.int64)[:MAX_MARKERS_PER_MESSAGE]
-            self._pending_markers.difference_update(slots.tolist())   # the rest in the next message
-            if not len(slots):
+            reset = pipeline.markers_reset
+            pipeline.markers_reset = False
+            slots = np.array(sorted(pipeline.changed_cells), dtype=np.int64)[:MAX_MARKERS_PER_MESSAGE]
+            pipeline.changed_cells.difference_update(slots.tolist())   # the rest in the next message
+            if not len(slots) and not reset:
                 return
-            drawn = slots[np.isin(slots, self.session.grid.parametrised_slots())]
-            cells = self.session.grid.parameters(drawn)
-        k = self.config.ellipse_sigma
-        stamp = rospy.Time.now()
-        array = MarkerArray()
-        offsets, widths, heights, angles = cells.ellipses(k)
-        for i in range(len(cells)):
-            m = Marker()
-            m.header.frame_id = self.map_frame
-            m.header.stamp = stamp
-            m.ns = "ndt_cells"
-            m.id = int(cells.slots[i])
-            m.type = Marker.CYLINDER
-            m.action = Marker.ADD
-            m.pose.position.x, m.pose.position.y = float(offsets[i, 0]), float(offsets[i, 1])
-            m.pose.orientation = conversions.yaw_to_quaternion(math.radians(float(angles[i])))
-            m.scale.x, m.scale.y, m.scale.z = float(widths[i]), float(heights[i]), 0.02
-            m.color.r, m.color.g, m.color.b, m.color.a = 0.12, 0.35, 0.75, 0.6
-            array.markers.append(m)
+            grid = self.session.grid
+            drawn = slots[np.isin(slots, grid.parametrised_slots())]
+            cells = grid.parameters(drawn)
+        array = conversions.ellipse_markers(cells, self.config.ellipse_sigma, self.params.map_frame, rospy.Time.now(),
+                                            delete_all=reset)
         self.markers_pub.publish(array)
+
+    def publish_pose_graph(self):
+        graph = self.pipeline.pose_graph()
+        stamp = rospy.Time.now()
+        if graph is not None:
+            version = self.session.mapper.estimator.version
+            if version != self._graph_version:
+                self._graph_version = version
+                poses, edges = graph
+                self.graph_pub.publish(conversions.pose_graph_markers(poses, edges, self.params.map_frame, stamp))
+        with self.lock:
+            path = self.session.path
+        if len(path):
+            step = max(1, int(math.ceil(len(path) / MAX_PATH_POSES)))
+            self.path_pub.publish(conversions.path_msg(path[::step], self.params.map_frame, stamp))
 
     def publish_map(self):
         with self.lock:
-            if not self._map_dirty:
+            if not self.pipeline.map_dirty:
                 return
-            self._map_dirty = False
+            self.pipeline.map_dirty = False
             cells = self.session.grid.parameters()
             path = self.session.path
         if not len(cells):
             return
-        resolution = self.params["map_resolution"]
+        resolution = self.params.map_resolution
         bounds, note = raster_bounds(cells, resolution, self.config.ellipse_sigma, MAX_MAP_MESSAGE_PIXELS,
                                      path[:, :2] if len(path) else None)
         if note:
             rospy.logwarn_throttle(60.0, "/map: " + note)
         grid = render_occupancy(cells, resolution, self.config.ellipse_sigma, bounds)
-        msg = OccupancyGridMsg()
-        msg.header.stamp = rospy.Time.now()
-        msg.header.frame_id = self.map_frame
-        msg.info.map_load_time = msg.header.stamp
-        msg.info.resolution = grid.resolution
-        msg.info.width, msg.info.height = grid.width, grid.height
-        msg.info.origin.position.x, msg.info.origin.position.y = grid.origin
-        msg.info.origin.orientation.w = 1.0
-        msg.data = grid.data.reshape(-1).tolist()
-        self.map_pub.publish(msg)
+        self.map_pub.publish(conversions.occupancy_grid_msg(grid, self.params.map_frame, rospy.Time.now()))
 
-    def publish_diagnostics(self):
+    def diagnostics(self) -> dict:
+        """Flat key → value of what the node has done (also for tests and the window)."""
         with self.lock:
-            stats = self.session.statistics()
-        status = DiagnosticStatus(level=DiagnosticStatus.OK, name="data_handle: NDT map", hardware_id="ndt2d_mapping",
-                                  message="{} cells, {} scans used".format(stats["cells"], stats["scans_used"]))
+            stats = self.pipeline.statistics()
+        cpu, wall = time.process_time() - self._cpu_started[0], time.monotonic() - self._cpu_started[1]
         values = {
+            "mode": self.params.mode, "preset": self.config.preset,
             "cells": stats["cells"], "cells_drawn": stats["cells_drawn"], "points": stats["points"],
-            "scans_received": stats["scans_received"], "scans_used": stats["scans_used"],
-            "mean_processing_ms": round(stats["mean_processing_ms"], 4), "queue_length": len(self.laser.queue),
-            "max_queue_length": self.laser.max_queue, "scans_dropped": self.laser.dropped,
-            "scans_too_large": self.laser.too_large, "odometry_jumps": self.odometry.jumps,
-            "odometry_rejected": self.odometry.rejected, "transforms_rejected": self.tf_listener.rejected,
-            "points_refused": stats["points_refused"], "map_bytes": stats["map_bytes"],
+            "scans_received": self.laser.received, "scans_used": stats["scans_used"],
+            "mean_processing_ms": round(stats["mean_processing_ms"], 4), "last_processing_ms": stats["processing_ms"],
+            "cpu_percent": round(100.0 * cpu / wall, 1) if wall > 0 else 0.0,
+            "queue_length": len(self.laser.queue), "max_queue_length": self.laser.max_queue,
+            "scans_dropped": self.laser.dropped, "scans_too_large": self.laser.too_large,
+            "odometry_jumps": self.pipeline.odometry.jumps, "odometry_rejected": self.odometry.rejected,
+            "transforms_rejected": self.tf_listener.rejected, "points_refused": stats["points_refused"],
+            "map_bytes": stats["map_bytes"],
+            "map_to_odom": " ".join("{:.4f}".format(v) for v in self.pipeline.map_to_odom),
         }
         for reason, count in stats["scans_skipped"].items():
             values["scans_skipped/" + reason] = count
+        slam = stats.get("slam")
+        if slam:
+            for key in ("keyframes", "matched", "predicted", "degenerate", "loops_closed", "loops_removed",
+                        "loop_searches", "mean_score", "last_score", "mean_iterations", "keyframe_bytes"):
+                value = slam.get(key)
+                values["slam/" + key] = round(value, 4) if isinstance(value, float) else value
+            values["slam/failed_matches"] = sum(slam["failed"].values())
+            values["slam/optimisation_ms"] = round(1000.0 * slam["optimisation_time"], 1)
+            values["slam/matching_ms"] = round(1000.0 * slam["matching_time"] / max(1, slam["matched"]), 3)
+        for key, value in (stats.get("localization") or {}).items():
+            values["localization/" + key] = value
+        return values
+
+    def publish_diagnostics(self):
+        values = self.diagnostics()
+        lost = values.get("localization/status") == "lost"
+        status = DiagnosticStatus(level=DiagnosticStatus.WARN if lost else DiagnosticStatus.OK,
+                                  name="data_handle: NDT map", hardware_id="ndt2d_mapping",
+                                  message="{}: {} cells, {} scans used{}".format(
+                                      values["mode"], values["cells"], values["scans_used"],
+                                      "; the robot is lost" if lost else ""))
         status.values = [KeyValue(key, str(value)) for key, value in values.items()]
         array = DiagnosticArray()
         array.header.stamp = rospy.Time.now()
         array.status = [status]
         self.diag_pub.publish(array)
+
+    # ------------------------------------------------------------------ the user
+    def _on_initial_pose(self, msg: PoseWithCovarianceStamped):
+        try:
+            pose, covariance = conversions.pose_from_pose_with_covariance(msg)
+        except InputRejected as rejected:
+            rospy.logwarn_throttle(5.0, "ignoring an initial pose: {}".format(rejected))
+            return
+        frame = msg.header.frame_id.lstrip("/")
+        if frame and frame != self.params.map_frame:
+            rospy.logwarn("ignoring an initial pose in frame {} (give it in {})".format(
+                printable(frame, 60), self.params.map_frame))
+            return
+        self.pipeline.set_initial_pose(pose, covariance)
+        rospy.loginfo("initial pose set: x {:.2f} m, y {:.2f} m, yaw {:.1f} deg".format(
+            pose[0], pose[1], math.degrees(pose[2])))
 
     def save(self, path: Optional[str] = None):
         path = path or self.save_path
@@ -401,6 +385,9 @@ class Robot:
             return self.save(fallback), error
 
     def _on_save(self, _req):
+        if self.params.mode == LOCALIZATION:
+            return TriggerResponse(success=False, message="localization adds nothing to the map: nothing to save "
+                                                          "(the map is {})".format(self.params.map_file))
         try:
             written, error = self.save_or_fall_back()
         except (OSError, ValueError) as error:
@@ -413,31 +400,20 @@ class Robot:
 
 
 def read_params():
-    """(MappingConfig, node params) from the private parameters."""
+    """(MappingConfig, NodeConfig) from the private parameters: the mapping keys override
+    the preset's, the rest are the node's; unknown keys are an error."""
     params = rospy.get_param("~", {})
-    node = dict(NODE_DEFAULTS)
-    for key in list(params):
-        if key in NODE_DEFAULTS:
-            node[key] = params.pop(key)
-    overrides = {k: params.pop(k) for k in list(params) if k in _MAPPING_KEYS}
+    node = {k: params.pop(k) for k in list(params) if k in NODE_KEYS}
+    overrides = {k: params.pop(k) for k in list(params) if k in MAPPING_KEYS}
     if params:
         raise ConfigError("unknown parameter(s) {} (mapping: {}; node: {})".format(
-            ", ".join("~" + k for k in sorted(params)), ", ".join(sorted(_MAPPING_KEYS)), ", ".join(sorted(NODE_DEFAULTS))))
-    for key in ("window_rate", "marker_rate", "map_rate", "map_resolution", "diagnostics_rate", "transform_timeout",
-                "max_odom_jump"):
-        value = node[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or not math.isfinite(value):
-            raise ConfigError("parameter '~{}' must be a positive number, got {!r}".format(key, value))
-        node[key] = float(value)
-    if not isinstance(node["snapshot_period"], (int, float)) or node["snapshot_period"] < 0:
-        raise ConfigError("parameter '~snapshot_period' must be >= 0, got {!r}".format(node["snapshot_period"]))
-    for key in ("show_window", "save_on_shutdown"):
-        if not isinstance(node[key], bool):
-            raise ConfigError("parameter '~{}' must be true or false, got {!r}".format(key, node[key]))
-    config = load_preset(str(node["preset"]), overrides)
-    for key in ("map_file", "save_path"):
-        node[key] = os.path.abspath(os.path.expanduser(str(node[key]))) if node[key] else ""
-    return config, node
+            ", ".join("~" + k for k in sorted(params)), ", ".join(sorted(MAPPING_KEYS)), ", ".join(sorted(NODE_KEYS))))
+    config = node_config_from_dict(node)
+    for key in ("map_file", "save_path", "trajectory_file"):
+        value = getattr(config, key)
+        if value:
+            config = replace(config, **{key: os.path.abspath(os.path.expanduser(value))})
+    return load_preset(config.preset, overrides), config
 
 
 def fallback_folders():
@@ -483,44 +459,87 @@ def _every(period: float):
     return due
 
 
+def write_trajectory(robot: Robot, path: str) -> None:
+    """The robot's trajectory (base frame in the map frame, every scan used) as TUM."""
+    from ..trajectory import write_tum
+
+    with robot.lock:
+        stamps, poses = robot.pipeline.robot_trajectory()
+    if len(stamps) < 1:
+        return
+    keep = np.concatenate([[True], np.diff(stamps) > 0])   # TUM stamps must increase
+    try:
+        write_tum(path, stamps[keep], poses[keep], ["data_handle: the {} frame in {}, every scan used".format(
+            robot.params.base_frame, robot.params.map_frame)])
+        print("[data_handle] trajectory of {} scans written to {}".format(int(keep.sum()), path), flush=True)
+    except (OSError, ValueError) as error:
+        print("[data_handle] could not write the trajectory to {}: {}".format(path, error), file=sys.stderr)
+
+
+def make_session(config, params: NodeConfig):
+    """(session, localizer, the loaded map) for the node's mode and map file."""
+    from ..slam.localizer import Localizer
+
+    if params.mode == LOCALIZATION:
+        loaded = load_map(params.map_file)
+        if loaded.slam_state is None:
+            raise MapFileError("{}: localization needs a map with keyframes (built with SLAM, the default preset); "
+                               "this one has none".format(params.map_file))
+        # The session only holds the map's cells (for /map, the markers and the window):
+        # localization adds nothing to it.
+        display = replace(loaded.config, slam=replace(loaded.config.slam, scan_matching=False))
+        session = MappingSession(display, params.map_frame, loaded)
+        return session, Localizer(loaded.keyframe_points(), config.slam.matcher()), loaded
+    if params.map_file:
+        return MappingSession.continue_from(params.map_file, config, params.map_frame), None, None
+    return MappingSession(config, params.map_frame), None, None
+
+
 def main():
     rospy.init_node("data_handle")
     try:
         config, params = read_params()
-        if params["map_file"]:
-            session = MappingSession.continue_from(params["map_file"], config, params["map_frame"])
-            rospy.loginfo("continuing the map {} ({} cells)".format(params["map_file"], len(session.grid)))
-        else:
-            session = MappingSession(config, params["map_frame"])
+        session, localizer, loaded = make_session(config, params)
+        if params.map_file:
+            rospy.loginfo("{} the map {} ({} cells{})".format(
+                "localizing in" if localizer is not None else "continuing", params.map_file, len(session.grid),
+                ", {} keyframes".format(len(loaded.slam_state["stamps"])) if loaded is not None and loaded.slam_state
+                else ""))
+        robot = Robot(session, params, localizer)
+        if localizer is not None and loaded is not None:
+            robot.pipeline.map_to_odom = tuple(float(v) for v in loaded.slam_state["map_to_odom"])
     except (ConfigError, MapFileError) as error:
         rospy.logfatal(str(error))
         sys.exit(2)
     from ..viz import use_backend
 
-    backend = use_backend(params["show_window"])
-    if params["show_window"] and backend == "Agg":
+    backend = use_backend(params.show_window)
+    if params.show_window and backend == "Agg":
         rospy.logwarn("no display for the map window: writing PNG snapshots to {} every {} s instead".format(
-            os.path.splitext(params["map_file"] or params["save_path"])[0] + "_live.png", params["snapshot_period"]))
-    robot = Robot(session, params)
-    rospy.loginfo("data_handle: preset {!r} ({} / {} / min_points {}, pose_source {}, gating {}), map frame {!r}".format(
-        config.preset, config.ndt.line_fit, config.ndt.cell_update, config.ndt.min_points, config.pose_source,
-        config.gating, params["map_frame"]))
+            os.path.splitext(robot.save_path)[0] + "_live.png", params.snapshot_period))
+    rospy.loginfo("data_handle: {} with preset {!r} ({} / {} / min_points {}, pose_source {}, gating {}, SLAM {}), "
+                  "map frame {!r}, odometry frame {!r}".format(
+                      params.mode, config.preset, config.ndt.line_fit, config.ndt.cell_update, config.ndt.min_points,
+                      config.pose_source, config.gating, "on" if config.slam.scan_matching else "off",
+                      params.map_frame, params.odom_frame))
     worker = threading.Thread(target=robot.work, name="mapping", daemon=True)
     worker.start()
+    broadcaster = threading.Thread(target=robot.publish_transform_loop, name="map_to_odom", daemon=True)
+    broadcaster.start()
     window = None
-    if params["show_window"]:
+    if params.show_window:
         from ..viz import MapFigure
 
-        window = MapFigure(k=config.ellipse_sigma, title="NDT map ({})".format(config.preset))
+        window = MapFigure(k=config.ellipse_sigma, title="NDT map ({}, {})".format(config.preset, params.mode))
         if backend != "Agg":
             import matplotlib.pyplot as plt
 
             plt.ion()
             plt.show(block=False)
     snapshot_path = os.path.splitext(robot.save_path)[0] + "_live.png"
-    due = {"markers": _every(1.0 / params["marker_rate"]), "map": _every(1.0 / params["map_rate"]),
-           "diag": _every(1.0 / params["diagnostics_rate"]), "window": _every(1.0 / params["window_rate"]),
-           "snapshot": _every(params["snapshot_period"] or 1e9)}
+    due = {"markers": _every(1.0 / params.marker_rate), "map": _every(1.0 / params.map_rate),
+           "graph": _every(1.0 / params.pose_graph_rate), "diag": _every(1.0 / params.diagnostics_rate),
+           "window": _every(1.0 / params.window_rate), "snapshot": _every(params.snapshot_period or 1e9)}
     due["snapshot"]()  # the first snapshot after one period
     try:
         while not rospy.is_shutdown():
@@ -528,18 +547,27 @@ def main():
                 robot.publish_markers()
             if due["map"]():
                 robot.publish_map()
+            if due["graph"]():
+                robot.publish_pose_graph()
             if due["diag"]():
                 robot.publish_diagnostics()
             if window is not None and due["window"]():
                 with robot.lock:
                     cells = session.grid.parameters()
                     path = session.path
-                stats = session.statistics()
+                    graph = robot.pipeline.pose_graph()
+                    stats = session.statistics()
+                loops = None
+                if graph is not None:
+                    poses, edges = graph
+                    loops = [(poses[i, :2], poses[j, :2]) for i, j, kind in edges if kind == "loop"]
                 window.update(cells, path[-1] if len(path) else None, path[:, :2] if len(path) else None,
-                              "{} cells, {} scans used".format(stats["cells_drawn"], stats["scans_used"]))
+                              "{} cells, {} scans used{}".format(stats["cells_drawn"], stats["scans_used"],
+                                                                 ", {} loop closures".format(len(loops)) if loops
+                                                                 is not None else ""), loops=loops)
                 if backend != "Agg":
                     window.draw()
-                elif params["snapshot_period"] and due["snapshot"]():
+                elif params.snapshot_period and due["snapshot"]():
                     window.save(snapshot_path)
             if window is not None and backend != "Agg":
                 # Let the GUI handle its events; unlike plt.pause this does not force a
@@ -551,7 +579,9 @@ def main():
         pass
     finally:
         worker.join(timeout=2.0)
-        if params["save_on_shutdown"] and len(session.grid):
+        if params.trajectory_file:
+            write_trajectory(robot, params.trajectory_file)
+        if params.save_on_shutdown and params.mode != LOCALIZATION and len(session.grid):
             try:
                 written, error = robot.save_or_fall_back()
                 if error is not None:
