@@ -44,7 +44,10 @@ class MappingIntegration(unittest.TestCase):
     def _on_markers(cls, msg):
         with cls.lock:
             for marker in msg.markers:
-                cls.markers[marker.id] = marker
+                if marker.action == marker.DELETEALL:    # the map was rebuilt (SLAM): new ids follow
+                    cls.markers.clear()
+                else:
+                    cls.markers[marker.id] = marker
 
     @classmethod
     def _on_map(cls, msg):
@@ -67,7 +70,7 @@ class MappingIntegration(unittest.TestCase):
             markers, grid = dict(self.markers), self.grid
         self.assertGreater(len(markers), 100)
         for marker in list(markers.values())[:20]:
-            self.assertEqual(marker.header.frame_id, "odom")
+            self.assertEqual(marker.header.frame_id, "map")
             self.assertGreater(marker.scale.x, 0.0)
         self.assertIsNotNone(grid, "no /map received")
         data = np.array(grid.data)
@@ -91,7 +94,8 @@ class MappingIntegration(unittest.TestCase):
         self.assertLessEqual(ros.p95_distance, rospy.get_param("~max_p95_distance"))
         self.assertGreaterEqual(ros.coverage, rospy.get_param("~min_coverage"))
         self.assertLessEqual(ros.ghosts, rospy.get_param("~max_ghosts"))
-        local = run_mapping(rospy.get_param("~world"), rospy.get_param("~preset")).scores
+        local = run_mapping(rospy.get_param("~world"), rospy.get_param("~preset"),
+                            odometry=rospy.get_param("~odometry")).scores
         rospy.loginfo("in-process scores: {}".format(local.as_dict()))
         share = rospy.get_param("~tolerance_share")
         for name in ("precision_5cm", "precision_10cm", "coverage", "ghosts"):

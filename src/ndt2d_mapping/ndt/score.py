@@ -157,6 +157,7 @@ class NDTTarget:
         self.mean = self._params[:, 0:2]
         self.inverse = self._params[:, 2:5]
         self.normal = np.zeros((size, 2))
+        self.flatness = np.ones(size)                      # smallest / largest eigenvalue (0: a line)
         self.count = np.zeros(size, dtype=np.int64)
         for g, offset in enumerate(self.offsets):
             flat, ok = self._cells_of(points, g)
@@ -192,6 +193,7 @@ class NDTTarget:
             self.mean[used] = corner + np.column_stack([mx, my])
             self.inverse[used] = np.column_stack([inverse[:, 0, 0], inverse[:, 0, 1], inverse[:, 1, 1]])
             self.normal[used] = vectors[:, :, 0]          # the minor axis: the surface's normal
+            self.flatness[used] = values[:, 0] / values[:, 1]
         self.cells = int(self.valid.sum())
 
     def _cells_of(self, points: np.ndarray, g: int) -> Tuple[np.ndarray, np.ndarray]:

@@ -70,10 +70,14 @@ class MatcherConfig:
     min_overlap: float = 0.35                    # share of points within 3σ of a cell for success
     covariance_floor: Tuple[float, float] = (0.01, 0.004)   # σ added for NDT's bias [m, rad]
     yaw_search_step: float = math.radians(5.0)   # heading steps of a rotation search [rad]
+    line_iterations: int = 5                     # point-to-line refinement after NDT (0: none)
+    line_flatness: float = 0.1                   # cells whose eigenvalue ratio is below this are lines
+    line_scale: float = 0.05                     # m, the Cauchy scale of a point's distance to its line
+    line_max_correction: Tuple[float, float] = (0.05, math.radians(1.0))   # larger refinements are not trusted
 
     def validate(self) -> "MatcherConfig":
         for name, value in self.__dict__.items():
-            if name in ("cell_sizes", "covariance_floor"):
+            if name in ("cell_sizes", "covariance_floor", "line_max_correction"):
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ConfigError("parameter {!r} must be a finite number, got {!r}".format(name, value))
@@ -387,6 +391,11 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
                 pose, ev, value, gradient, hessian, used = _newton(objective, pose, ev, value, gradient, hessian,
                                                                    scale, frozen, config)
                 iterations += used
+    if config.line_iterations and ev.matched >= config.min_points:
+        refined = _refine_point_to_line(local_map.levels[chosen[-1]], points, pose, scale, frozen, config)
+        if refined is not None:
+            pose = refined
+            ev = local_map.levels[chosen[-1]].evaluate(points, pose, 2)
     pose[2] = math.remainder(pose[2], 2 * math.pi)
     # The result at the finest level used: its last evaluation is at the final pose.
     n = len(points)
@@ -408,6 +417,54 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
         result.pose = (prior.pose if prior is not None else start).copy()
         result.covariance = fallback_covariance
     return result
+
+
+def _refine_point_to_line(target: NDTTarget, points: np.ndarray, pose: np.ndarray, scale: float,
+                          frozen: np.ndarray, config: MatcherConfig) -> Optional[np.ndarray]:
+    """Gauss-Newton on the distances of the points to the lines of the elongated cells
+    they fall in (the line through the cell's mean along its major axis), with Cauchy
+    weights: NDT's score also pulls points along a wall towards the cell's mean, which
+    biases the match by a centimetre or two and a few tenths of a degree; the distance
+    across the wall alone does not.  Directions the lines constrain less than
+    ``degeneracy_ratio`` of the best (and the frozen ones) are not moved along.  Returns
+    the refined pose, or None if too few points lie on lines."""
+    d = np.array([1.0, 1.0, 1.0 / scale])
+    px, py = points[:, 0], points[:, 1]
+    c_scale = config.line_scale
+    current = pose.copy()
+    for _ in range(config.line_iterations):
+        c, s = math.cos(current[2]), math.sin(current[2])
+        qx, qy = c * px - s * py + current[0], s * px + c * py + current[1]
+        which, flat = target.lookup(np.column_stack([qx, qy]))
+        line = target.flatness[flat] < config.line_flatness
+        which, flat = which[line], flat[line]
+        if len(which) < config.min_points:
+            return None
+        n = target.normal[flat]
+        r = (qx[which] - target.mean[flat, 0]) * n[:, 0] + (qy[which] - target.mean[flat, 1]) * n[:, 1]
+        w = 1.0 / (1.0 + (r / c_scale) ** 2)
+        w[np.abs(r) > 3 * c_scale] = 0.0
+        jx, jy = -(s * px + c * py)[which], (c * px - s * py)[which]
+        J = np.column_stack([n[:, 0], n[:, 1], n[:, 0] * jx + n[:, 1] * jy]) * d   # scaled coordinates
+        H = (J * w[:, None]).T @ J
+        g = (J * w[:, None]).T @ r
+        values, vectors = np.linalg.eigh(H)
+        if not values[-1] > 0:
+            return None
+        strong = values > config.degeneracy_ratio * values[-1]
+        step = -(vectors[:, strong] / values[strong]) @ (vectors[:, strong].T @ g)
+        if len(frozen):
+            step -= frozen.T @ (frozen @ step)
+        step = _limit(step * d, config)
+        current = current + step
+        if math.hypot(step[0], step[1]) < config.translation_tolerance and abs(step[2]) < config.rotation_tolerance:
+            break
+    # A refinement is a correction of millimetres: a large one means the lines disagree
+    # with the NDT match (a cell assignment gone wrong) - keep the NDT result then.
+    if math.hypot(*(current[:2] - pose[:2])) > config.line_max_correction[0] or \
+            abs(math.remainder(current[2] - pose[2], 2 * math.pi)) > config.line_max_correction[1]:
+        return None
+    return current
 
 
 def _points_per_cell(ev: Evaluation, target: NDTTarget) -> float:
