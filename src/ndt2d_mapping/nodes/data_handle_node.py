@@ -219,7 +219,10 @@ class Robot:
                     continue
             if outcome.loop_closed:
                 rospy.loginfo("loop closed ({} so far)".format(self.session.mapper.estimator.stats.loops_closed))
-            self.publish_pose(msg.header.stamp)
+            try:
+                self.publish_pose(msg.header.stamp)
+            except rospy.ROSException:      # the node is shutting down
+                return
 
     def publish_transform_loop(self):
         """tf map → odom at a steady rate, future-dated (runs in its own thread; it never
@@ -228,9 +231,11 @@ class Robot:
             return
         period = self.params.transform_publish_period
         rate = rospy.Rate(1.0 / period)
+        last = None
         while not rospy.is_shutdown():
             now = rospy.Time.now()
-            if not now.is_zero():
+            if not now.is_zero() and now != last:     # (tf2 refuses a second transform at the same time)
+                last = now
                 stamp = (now + rospy.Duration(self.params.transform_tolerance)).to_sec()
                 try:
                     msg = conversions.transform_msg(stamp, self.params.map_frame, self.params.odom_frame,
@@ -238,6 +243,8 @@ class Robot:
                     self.tf_broadcaster.sendTransform(msg)
                 except InputRejected:
                     pass
+                except rospy.ROSException:     # the node is shutting down
+                    return
             try:
                 rate.sleep()
             except rospy.ROSInterruptException:
