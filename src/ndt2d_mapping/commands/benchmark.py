@@ -1,7 +1,8 @@
 """benchmark: the speed and memory figures quoted in the README, measured here and now.
 
     benchmark                 # everything (the ROS parts start their own roslaunch on a free port)
-    benchmark --only sim map  # some sections: sim, sim_node, map, draw, memory, node, build, experiment
+    benchmark --only sim map  # some sections: sim, sim_node, map, match, draw, memory, node, realtime,
+                              # build, experiment
     benchmark --json out.json
 
 Each figure is printed with what it measures; ratios come from one run.
@@ -22,7 +23,7 @@ from typing import Dict, List
 
 import numpy as np
 
-SECTIONS = ("sim", "sim_node", "map", "draw", "memory", "node", "build", "experiment")
+SECTIONS = ("sim", "sim_node", "map", "match", "draw", "memory", "node", "realtime", "build", "experiment")
 # The repository's sibling ../shared (resolved through the catkin workspace's symlink).
 FREIBURG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.realpath(__file__)))))), "shared", "datasets", "freiburg-079-corrected.log.gz")
@@ -185,7 +186,7 @@ def bench_map(scans) -> None:
 
     print("map update per 720-ray scan ({} scans of willow_garage, per-ray poses; validation, (3.1)/(3.2), "
           "binning and cell update; best of 3 passes):".format(len(scans)))
-    for preset, label in (("default", "exact (default)"), ("thesis_unconstrained", "thesis, vectorised")):
+    for preset, label in (("known_poses", "exact (known_poses)"), ("thesis_unconstrained", "thesis, vectorised")):
         config = replace(load_preset(preset), gating="none")
         for scan, poses in scans[:20]:  # warm-up
             Mapper(config).integrate(scan, poses)
@@ -212,6 +213,63 @@ def bench_map(scans) -> None:
                    "{:<28} {:7.1f} ms per scan with {:,} cells (the thesis's loop: refit every cell after every "
                    "scan)".format("thesis, cell by cell", 1000 * elapsed, len(grid.cells)))
     RESULTS["thesis_refit_total_s"] = time.perf_counter() - started
+
+
+def bench_match(scans) -> None:
+    """Scan-to-map NDT matching, timed call by call during SLAM over the willow_garage
+    scans with the simulator's realistic wheel odometry drift added to their poses."""
+    from .. import se2
+    from ..mapping import load_preset
+    from ..slam import estimator as estimator_module
+    from ..slam.mapper import SlamMapper
+
+    config = load_preset("default")
+    timings: List[float] = []
+    original = estimator_module.match
+
+    def timed(*args, **kwargs):
+        started = time.perf_counter()
+        result = original(*args, **kwargs)
+        timings.append(time.perf_counter() - started)
+        return result
+
+    # Drift as the realistic level does: 1.5 % scale, 0.84 deg/m to the left.
+    drifted, previous, odom = [], None, None
+    for scan, poses in scans:
+        first = poses if np.ndim(poses) == 1 else poses[0]
+        if previous is None:
+            odom = np.asarray(first, dtype=float)
+        else:
+            step = se2.between(previous, first)
+            d = math.hypot(step[0], step[1])
+            odom = se2.compose(odom, (1.015 * step[0], 1.015 * step[1], step[2] + 0.0147 * d))
+        correction = se2.compose(odom, se2.inverse(first))
+        drifted.append((scan, se2.compose(correction, poses)))
+        previous = first
+    estimator_module.match = timed
+    try:
+        mapper = SlamMapper(config)
+        started = time.perf_counter()
+        for scan, poses in drifted:
+            mapper.integrate(scan, poses)
+        total = time.perf_counter() - started
+    finally:
+        estimator_module.match = original
+    stats = mapper.estimator.stats
+    ms = 1000.0 * np.array(timings)
+    report("match_ms/median", float(np.median(ms)),
+           "scan-to-map match per 720-ray scan (NDT 1.0 + 0.5 m levels, point-to-line refinement): median {:.2f} ms, "
+           "90th percentile {:.2f} ms ({} matches)".format(np.median(ms), np.percentile(ms, 90), len(ms)))
+    report("slam_ms_per_scan", 1000.0 * total / len(drifted),
+           "SLAM per scan in all (matching, keyframes, loop closure, ISAM2): {:.2f} ms ({} scans: {} matched, {} "
+           "carried by odometry, {} keyframes, {} loop closures)".format(
+               1000.0 * total / len(drifted), len(drifted), stats.matched, stats.predicted, stats.keyframes,
+               stats.loops_closed))
+    keyframes = mapper.estimator.keyframes
+    report("keyframe_bytes", keyframes.nbytes / max(1, len(keyframes)),
+           "keyframe storage: {:,.0f} bytes per keyframe on average (at most 8 x keyframe_max_points {} + 56 = {:,})"
+           "".format(keyframes.nbytes / max(1, len(keyframes)), config.slam.keyframe_max_points,
+                     8 * config.slam.keyframe_max_points + 56))
 
 
 def bench_draw(count: int = 10000) -> None:
@@ -258,7 +316,7 @@ def bench_memory(scans) -> None:
     from ..occupancy import map_bounds, occupancy_grid_size
 
     print("memory (exact cells vs a 0.05 m occupancy grid covering the same ellipses):")
-    mapper = Mapper(load_preset("default"))
+    mapper = Mapper(load_preset("known_poses"))
     for scan, poses in scans:
         mapper.integrate(scan, poses)
     cells = mapper.grid.parameters()
@@ -331,32 +389,89 @@ def bench_node(seconds: float = 20.0, rate: float = 40.0, beams: int = 2000) -> 
 
 
 def bench_build() -> None:
+    """build_map on Freiburg 079: known_poses on the corrected log, default (SLAM) on the
+    same log made raw with moderate drifting odometry (corrupt_odometry, seed 1), in one
+    run so that their ratio holds."""
+    import tempfile
+
     from ..mapping import load_preset
+    from ..odometry_noise import MODERATE, corrupt_log
     from ..offline import build, carmen_records
+    from ..trajectory import Trajectory, evaluate, read_tum
 
     if not os.path.isfile(FREIBURG):
         print("build_map: {} not found; skipped".format(FREIBURG))
         return
-    session, report_ = build(load_preset("default"), carmen_records(FREIBURG), FREIBURG)
-    report("build_map_scans_per_s", report_.scans_per_second,
-           "build_map on freiburg-079-corrected.log.gz: {} scans in {:.2f} s = {:,.0f} scans/s (gzip reading and "
-           "parsing included), {:,} cells".format(report_.scans_read, report_.seconds, report_.scans_per_second,
-                                                 len(session.grid)))
+    session, known = build(load_preset("known_poses"), carmen_records(FREIBURG), FREIBURG)
+    report("build_map_scans_per_s", known.scans_per_second,
+           "build_map on freiburg-079-corrected.log.gz, known_poses: {} scans in {:.2f} s = {:,.0f} scans/s (gzip "
+           "reading and parsing included), {:,} cells".format(known.scans_read, known.seconds, known.scans_per_second,
+                                                             len(session.grid)))
+    with tempfile.TemporaryDirectory() as folder:
+        raw, truth = os.path.join(folder, "raw.log.gz"), os.path.join(folder, "truth.tum")
+        corrupt_log(FREIBURG, raw, truth, MODERATE, seed=1)
+        session, slam = build(load_preset("default"), carmen_records(raw), raw)
+        result = evaluate(read_tum(truth), Trajectory.from_records(slam.trajectory))
+    stats = session.mapper.estimator.stats
+    report("slam_build_scans_per_s", slam.scans_per_second,
+           "build_map, default (SLAM) on it with moderate drifting odometry: {:,.0f} scans/s ({:.1f} s), 1/{:.0f} of "
+           "known_poses; ATE {:.3f} m, {} loop closures".format(
+               slam.scans_per_second, slam.seconds, known.scans_per_second / slam.scans_per_second,
+               result.absolute.rmse, stats.loops_closed))
+    RESULTS["slam_build_ratio"] = known.scans_per_second / slam.scans_per_second
+
+
+def bench_realtime(seconds: float = 60.0) -> None:
+    """The simulator in real time (willow_garage, realistic odometry) and data_handle with
+    SLAM: does the mapper keep up with 10 Hz × 720 rays?"""
+    import rospy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    print("data_handle (SLAM) with the simulator at real time on willow_garage, realistic wheel odometry, the route "
+          "driven for {:.0f} s:".format(seconds))
+    with roslaunch("ndt2d_mapping", "demo.launch", "real_time_factor:=1", "show_window:=false",
+                   "save_path:=/tmp/ndt2d_benchmark_realtime.yaml", "trajectory_file:=", "truth_file:=/dev/null"):
+        _init_node("benchmark")
+        diagnostics = {}
+
+        def on_diag(msg):
+            for status in msg.status:
+                if status.name.startswith("data_handle"):
+                    diagnostics.update({kv.key: kv.value for kv in status.values})
+
+        rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag)
+        deadline = time.time() + 90
+        while "scans_received" not in diagnostics and time.time() < deadline:
+            time.sleep(0.2)
+        start = dict(diagnostics)
+        time.sleep(seconds)
+        end = dict(diagnostics)
+    received = int(end.get("scans_received", 0)) - int(start.get("scans_received", 0))
+    used = int(end.get("scans_used", 0)) - int(start.get("scans_used", 0))
+    share = used / received if received else math.nan
+    report("realtime/used_share", share,
+           "scans received {}, used {} ({:.1%}); queue length at most {} (bound 50), dropped {}; SLAM matching {} ms "
+           "per matched scan, {} keyframes, {} loop closures; the node's CPU {}% of one core".format(
+               received, used, share, end.get("max_queue_length"), end.get("scans_dropped"),
+               end.get("slam/matching_ms"), end.get("slam/keyframes"), end.get("slam/loops_closed"),
+               end.get("cpu_percent")))
+    RESULTS["realtime/max_queue"] = end.get("max_queue_length")
 
 
 def bench_experiment() -> None:
     from ..experiments import run_mapping
 
-    result = run_mapping("willow_garage", "default")
+    result = run_mapping("willow_garage", "default", odometry="realistic")
     report("experiment_rtf", result.real_time_factor,
-           "in-process experiment (willow_garage, default preset, whole route, scoring excluded): {:.0f} s of "
-           "driving in {:.1f} s = {:.1f}x real time".format(result.route_time, result.wall_time, result.real_time_factor))
+           "in-process experiment (willow_garage, default preset (SLAM), realistic odometry, whole route, scoring "
+           "excluded): {:.0f} s of driving in {:.1f} s = {:.1f}x real time".format(
+               result.route_time, result.wall_time, result.real_time_factor))
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="benchmark", description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    p.add_argument("--only", nargs="+", choices=SECTIONS + ("node-child",), default=list(SECTIONS))
+    p.add_argument("--only", nargs="+", choices=SECTIONS + ("node-child", "realtime-child"), default=list(SECTIONS))
     p.add_argument("--json", help="write the figures to this JSON file")
     p.add_argument("--child-sim-node", help=argparse.SUPPRESS)
     p.add_argument("--seconds", type=float, default=20.0, help=argparse.SUPPRESS)
@@ -370,10 +485,12 @@ def main(argv=None) -> int:
     if "sim_node" in args.only:
         bench_sim_node()
     scans = None
-    if {"map", "memory"} & set(args.only):
+    if {"map", "memory", "match"} & set(args.only):
         scans = collect_scans()
     if "map" in args.only:
         bench_map(scans)
+    if "match" in args.only:
+        bench_match(scans if scans is not None else collect_scans())
     if "draw" in args.only:
         bench_draw()
     if "memory" in args.only:
@@ -385,6 +502,12 @@ def main(argv=None) -> int:
         print(output, end="")
     if "node-child" in args.only:
         bench_node()
+    if "realtime" in args.only:
+        output = subprocess.run([sys.executable, "-m", "ndt2d_mapping.commands.benchmark", "--only", "realtime-child"],
+                                universal_newlines=True, stdout=subprocess.PIPE, timeout=400).stdout
+        print(output, end="")
+    if "realtime-child" in args.only:
+        bench_realtime()
     if "build" in args.only:
         bench_build()
     if "experiment" in args.only:
