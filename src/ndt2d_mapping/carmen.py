@@ -30,7 +30,8 @@ import numpy as np
 
 from .errors import InputRejected, LogFormatError, UntrustedFileError
 from .scan import ScanData
-from .validation import BAD_POSE, MAX_BEAMS, ROS_TIME_MAX, TOO_MANY_BEAMS, is_finite, read_bounded_lines, shorten
+from .validation import (BAD_POSE, MAX_BEAMS, ROS_TIME_MAX, TOO_MANY_BEAMS, is_finite, is_number_text,
+                         read_bounded_lines, shorten)
 
 MESSAGE_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,31}$")   # FLASER, ROBOTLASER1, NEFF, ...
 NOT_CARMEN = "(not CARMEN lines)"
@@ -191,16 +192,8 @@ def _fields(path: str, number: int, parts: List[str], count: int, what: str) -> 
     try:
         return [float(v) for v in parts[:count]]
     except ValueError:
-        bad = next(v for v in parts[:count] if not _is_float(v))
+        bad = next(v for v in parts[:count] if not is_number_text(v))
         raise LogFormatError("{}: line {}: {}: {} is not a number".format(path, number, what, shorten(bad, 40))) from None
-
-
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-        return True
-    except ValueError:
-        return False
 
 
 def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> CarmenScan:
@@ -221,7 +214,7 @@ def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> Car
     try:
         ranges = np.array(parts[1:beams + 1], dtype=float)
     except ValueError:
-        bad = next(v for v in parts[1:beams + 1] if not _is_float(v))
+        bad = next(v for v in parts[1:beams + 1] if not is_number_text(v))
         raise LogFormatError("{}: line {}: FLASER range {} is not a number".format(
             path, number, shorten(bad, 40))) from None
     x, y, theta, ox, oy, otheta, stamp = _fields(path, number, parts[beams + 1:beams + 8], 7, "FLASER pose")

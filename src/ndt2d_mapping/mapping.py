@@ -177,18 +177,64 @@ def ray_poses(scan: ScanData, history: PoseHistory, tolerance: float = 0.0) -> n
     return history.interpolate(beam_times(scan), tolerance)
 
 
-class Mapper:
+class MapperBase:
+    """What every mapper shares: the statistics, the scans it skips and why, and the
+    checks a scan passes first (one home for them)."""
+
+    def __init__(self, config: MappingConfig):
+        self.config = config.validate()
+        self.stats = MapStatistics()
+        self.last_pose: Optional[np.ndarray] = None     # laser pose at the last used scan's stamp
+
+    def skip(self, reason: str) -> str:
+        """Count a scan skipped before it reached :meth:`integrate` (e.g. no pose)."""
+        self.stats.scans_received += 1
+        self.stats.skip(reason)
+        return reason
+
+    def _intake(self, scan: ScanData, poses, full: bool):
+        """The scan's usable-beam mask (N,), or the reason (str) to skip it, counted: a scan
+        that fails :func:`~ndt2d_mapping.scan.validate_scan`, poses that are not finite or
+        lie beyond ``max_extent`` (``bad_pose``; None: no poses, for SLAM without
+        odometry), a ``full`` map (``map_full``), no range within ``max_range``."""
+        self.stats.scans_received += 1
+        try:
+            valid = validate_scan(scan)
+        except ScanRejected as rejected:
+            self.stats.skip(rejected.reason)
+            return rejected.reason
+        if poses is not None and not poses_finite(poses, self.config.ndt.max_extent):
+            self.stats.skip(BAD_POSE)
+            return BAD_POSE
+        if full:
+            self.stats.skip(MAP_FULL)
+            return MAP_FULL
+        if self.config.max_range != math.inf:
+            valid &= np.asarray(scan.ranges, dtype=float) <= self.config.max_range
+            if not valid.any():   # every usable range is beyond max_range: nothing to map
+                self.stats.skip(NO_VALID_RANGES)
+                return NO_VALID_RANGES
+        return valid
+
+    def _used(self, started: float, points: int) -> None:
+        """Count a scan used: its points, the time since ``started``."""
+        self.stats.scans_used += 1
+        self.stats.points_used += points
+        elapsed = time.perf_counter() - started
+        self.stats.processing_time += elapsed
+        self.stats.last_processing_time = elapsed
+
+
+class Mapper(MapperBase):
     """The ``Robot`` pipeline's core: gate a scan on the robot's motion, turn it into
     points with the given laser poses and bin them into the NDT grid."""
 
     def __init__(self, config: MappingConfig, grid: Optional[NDTGrid] = None, max_cells: int = MAX_CELLS):
         """``max_cells``: once the map has that many cells, further scans are skipped
         (counted as ``map_full``): memory stays bounded whatever the points."""
-        self.config = config.validate()
+        super().__init__(config)
         self.grid = grid if grid is not None else NDTGrid(config.ndt)
-        self.stats = MapStatistics()
         self.max_cells = max_cells
-        self.last_pose: Optional[np.ndarray] = None     # laser pose at the last used scan's stamp
         self._stamps: List[float] = []
         self._poses: List[np.ndarray] = []
 
@@ -215,44 +261,20 @@ class Mapper:
         fails :func:`~ndt2d_mapping.scan.validate_scan`, poses that are not finite or lie
         beyond ``max_extent`` (``bad_pose``), a full map (``map_full``)."""
         started = time.perf_counter()
-        self.stats.scans_received += 1
-        try:
-            valid = validate_scan(scan)
-        except ScanRejected as rejected:
-            self.stats.skip(rejected.reason)
-            return rejected.reason
-        if not poses_finite(poses, self.config.ndt.max_extent):
-            self.stats.skip(BAD_POSE)
-            return BAD_POSE
-        if len(self.grid) >= self.max_cells:
-            self.stats.skip(MAP_FULL)
-            return MAP_FULL
         if motion is not None:
             reason = self.gate(*motion)
             if reason is not None:
-                self.stats.skip(reason)
-                return reason
-        if self.config.max_range != math.inf:
-            valid &= np.asarray(scan.ranges, dtype=float) <= self.config.max_range
-            if not valid.any():   # every usable range is beyond max_range: nothing to map
-                self.stats.skip(NO_VALID_RANGES)
-                return NO_VALID_RANGES
+                return self.skip(reason)
+        valid = self._intake(scan, poses, len(self.grid) >= self.max_cells)
+        if isinstance(valid, str):
+            return valid
         points, _ = scan_points(scan, poses, valid)
         refused_before = self.grid.points_refused
-        self.stats.points_used += self.grid.add_points(points)
+        taken = self.grid.add_points(points)
         self.stats.points_refused += self.grid.points_refused - refused_before
         self.grid.update()
-        self.stats.scans_used += 1
         self.last_pose = np.array(poses if np.ndim(poses) == 1 else poses[0], dtype=float)
         self._stamps.append(float(scan.stamp))
         self._poses.append(self.last_pose)
-        elapsed = time.perf_counter() - started
-        self.stats.processing_time += elapsed
-        self.stats.last_processing_time = elapsed
+        self._used(started, taken)
         return None
-
-    def skip(self, reason: str) -> str:
-        """Count a scan skipped before it reached :meth:`integrate` (e.g. no pose)."""
-        self.stats.scans_received += 1
-        self.stats.skip(reason)
-        return reason

@@ -40,6 +40,7 @@ import numpy as np
 
 from . import se2
 from .errors import TrajectoryError
+from .validation import is_number_text
 
 DEFAULT_MAX_DIFF = 0.01            # s, the association tolerance (evo's max_diff default)
 DEFAULT_STEPS = (1, 2, 5, 10)      # k of the relation error
@@ -136,7 +137,7 @@ def read_tum(path: str, max_tilt: float = DEFAULT_MAX_TILT) -> Trajectory:
             try:
                 values = [float(v) for v in parts]
             except ValueError:
-                bad = next(v for v in parts if not _is_float(v))
+                bad = next(v for v in parts if not is_number_text(v))
                 raise TrajectoryError("{}: line {}: {!r} is not a number".format(path, number, bad)) from None
             if not all(math.isfinite(v) for v in values):
                 raise TrajectoryError("{}: line {}: values must be finite, got {}".format(path, number, text))
@@ -159,14 +160,6 @@ def read_tum(path: str, max_tilt: float = DEFAULT_MAX_TILT) -> Trajectory:
     if not stamps:
         raise TrajectoryError("{}: no poses (an empty TUM file)".format(path))
     return Trajectory(np.array(stamps), np.array(poses).reshape(-1, 3), path)
-
-
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-        return True
-    except ValueError:
-        return False
 
 
 # ---------------------------------------------------------------------- association

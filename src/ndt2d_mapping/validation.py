@@ -68,6 +68,15 @@ def printable(text: Any, limit: int = 80) -> str:
     return shorten(text, limit)
 
 
+def is_number_text(text: str) -> bool:
+    """Whether ``float(text)`` works (for naming the field at fault in a message)."""
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
 def is_finite(*values: float) -> bool:
     """True if every value is a finite real number (bools and non-numbers are not)."""
     try:

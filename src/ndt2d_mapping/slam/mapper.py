@@ -17,14 +17,13 @@ from typing import Optional, Tuple
 import numpy as np
 
 from .. import se2
-from ..mapping import MAP_FULL, MappingConfig, MapStatistics, NO_VALID_RANGES
-from ..validation import BAD_POSE, poses_finite
+from ..mapping import MapperBase, MappingConfig
 from ..ndt import NDTGrid
-from ..scan import ScanData, ScanRejected, deskewed_points, validate_scan
+from ..scan import ScanData, deskewed_points
 from .estimator import FAILED, SlamEstimator
 
 
-class SlamMapper:
+class SlamMapper(MapperBase):
     """Scans with odometry poses in, a corrected map and trajectory out."""
 
     rebuild_tolerance = (0.005, math.radians(0.1))   # m, rad: keyframe moves that rebuild the grid
@@ -33,10 +32,8 @@ class SlamMapper:
     max_keyframes = 100_000
 
     def __init__(self, config: MappingConfig, estimator: Optional[SlamEstimator] = None):
-        self.config = config.validate()
+        super().__init__(config)
         self.estimator = estimator if estimator is not None else SlamEstimator(config.slam)
-        self.stats = MapStatistics()
-        self.last_pose: Optional[np.ndarray] = None
         self.last_estimate = None
         self._grid = NDTGrid(config.ndt)
         self._grid_poses = np.zeros((0, 3))        # keyframe poses the grid was built at
@@ -49,23 +46,9 @@ class SlamMapper:
         or None without odometry (constant velocity).  Returns None when used, else the
         reason it was skipped."""
         started = time.perf_counter()
-        self.stats.scans_received += 1
-        try:
-            valid = validate_scan(scan)
-        except ScanRejected as rejected:
-            self.stats.skip(rejected.reason)
-            return rejected.reason
-        if self.config.max_range != math.inf:
-            valid &= np.asarray(scan.ranges, dtype=float) <= self.config.max_range
-            if not valid.any():
-                self.stats.skip(NO_VALID_RANGES)
-                return NO_VALID_RANGES
-        if poses is not None and not poses_finite(poses, self.config.ndt.max_extent):
-            self.stats.skip(BAD_POSE)
-            return BAD_POSE
-        if len(self.estimator.keyframes) >= self.max_keyframes:
-            self.stats.skip(MAP_FULL)
-            return MAP_FULL
+        valid = self._intake(scan, poses, len(self.estimator.keyframes) >= self.max_keyframes)
+        if isinstance(valid, str):
+            return valid
         odom = None
         if poses is not None:
             poses = np.asarray(poses, dtype=float)
@@ -76,17 +59,8 @@ class SlamMapper:
         estimate = self.estimator.process(scan.stamp, points, odom)
         self.last_estimate = estimate
         self.last_pose = estimate.pose.copy()
-        self.stats.scans_used += 1
-        self.stats.points_used += len(points)
-        elapsed = time.perf_counter() - started
-        self.stats.processing_time += elapsed
-        self.stats.last_processing_time = elapsed
+        self._used(started, len(points))
         return None
-
-    def skip(self, reason: str) -> str:
-        self.stats.scans_received += 1
-        self.stats.skip(reason)
-        return reason
 
     def trajectory(self) -> Tuple[np.ndarray, np.ndarray]:
         """(stamps (S,), laser poses (S, 3) in the map frame) of every scan used, at the
