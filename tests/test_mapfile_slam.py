@@ -2,12 +2,11 @@
 a session continues them, version-1 files still load, hostile keyframe data is refused."""
 import math
 import re
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from helpers import furnished_room, scan_points_at
+from helpers import furnished_room
 from ndt2d_mapping import se2
 from ndt2d_mapping.errors import MapFileError
 from ndt2d_mapping.mapfile import load_map

@@ -11,8 +11,7 @@ from helpers import cast_segments, furnished_room
 from ndt2d_mapping import se2
 from ndt2d_mapping.errors import ConfigError
 from ndt2d_mapping.mapping import load_preset
-from ndt2d_mapping.pipeline import (LOCALIZATION, TILTED, NodeConfig, PipelineConfig, ScanPipeline,
-                                    node_config_from_dict)
+from ndt2d_mapping.pipeline import LOCALIZATION, TILTED, PipelineConfig, ScanPipeline, node_config_from_dict
 from ndt2d_mapping.poses import PoseHistory, PoseOutOfRange
 from ndt2d_mapping.scan import ScanData
 from ndt2d_mapping.session import MappingSession

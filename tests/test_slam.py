@@ -5,7 +5,6 @@ import math
 from dataclasses import replace
 
 import numpy as np
-import pytest
 
 from helpers import box_segments, corridor, furnished_room, scan_points_at
 from ndt2d_mapping import se2

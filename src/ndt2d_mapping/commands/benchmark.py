@@ -112,6 +112,22 @@ def _init_node(name: str) -> None:
         rospy.init_node(name, anonymous=True, disable_signals=True)
 
 
+def subscribe_diagnostics() -> dict:
+    """A dict kept up to date with the data_handle node's /diagnostics values."""
+    import rospy
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    diagnostics: dict = {}
+
+    def on_diag(msg):
+        for status in msg.status:
+            if status.name.startswith("data_handle"):
+                diagnostics.update({kv.key: kv.value for kv in status.values})
+
+    rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag)
+    return diagnostics
+
+
 def bench_sim_node(seconds: float = 20.0) -> None:
     """The simulator node at real_time_factor 0, everything published, measured on /clock
     (each world in a process of its own: a rospy node belongs to one master)."""
@@ -332,7 +348,6 @@ def bench_node(seconds: float = 20.0, rate: float = 40.0, beams: int = 2000) -> 
     """data_handle fed a 40 Hz, 2,000-ray laser (wall time, no simulator): does its queue grow?"""
     import rospy
     import tf2_ros
-    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import LaserScan
 
     from ..nodes.conversions import transform_msg
@@ -342,14 +357,7 @@ def bench_node(seconds: float = 20.0, rate: float = 40.0, beams: int = 2000) -> 
     with roslaunch("ndt2d_mapping", "mapping.launch", "show_window:=false", "use_sim_time:=false",
                    "save_path:=/tmp/ndt2d_benchmark_node.yaml"):
         _init_node("benchmark")
-        diagnostics = {}
-
-        def on_diag(msg):
-            for status in msg.status:
-                if status.name.startswith("data_handle"):
-                    diagnostics.update({kv.key: kv.value for kv in status.values})
-
-        rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag)
+        diagnostics = subscribe_diagnostics()
         laser = rospy.Publisher("/laser", LaserScan, queue_size=100)
         broadcaster = tf2_ros.TransformBroadcaster()
         deadline = time.time() + 60
@@ -424,22 +432,12 @@ def bench_build() -> None:
 def bench_realtime(seconds: float = 60.0) -> None:
     """The simulator in real time (willow_garage, realistic odometry) and data_handle with
     SLAM: does the mapper keep up with 10 Hz × 720 rays?"""
-    import rospy
-    from diagnostic_msgs.msg import DiagnosticArray
-
     print("data_handle (SLAM) with the simulator at real time on willow_garage, realistic wheel odometry, the route "
           "driven for {:.0f} s:".format(seconds))
     with roslaunch("ndt2d_mapping", "demo.launch", "real_time_factor:=1", "show_window:=false",
                    "save_path:=/tmp/ndt2d_benchmark_realtime.yaml", "trajectory_file:=", "truth_file:=/dev/null"):
         _init_node("benchmark")
-        diagnostics = {}
-
-        def on_diag(msg):
-            for status in msg.status:
-                if status.name.startswith("data_handle"):
-                    diagnostics.update({kv.key: kv.value for kv in status.values})
-
-        rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag)
+        diagnostics = subscribe_diagnostics()
         deadline = time.time() + 90
         while "scans_received" not in diagnostics and time.time() < deadline:
             time.sleep(0.2)

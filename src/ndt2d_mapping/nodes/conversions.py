@@ -160,7 +160,7 @@ def pose_msg_fields(pose_msg, pose) -> None:
     pose_msg.orientation = yaw_to_quaternion(float(pose[2]))
 
 
-def pose_with_covariance_msg(stamp_time, frame_id: str, pose, covariance) -> "PoseWithCovarianceStamped":
+def pose_with_covariance_msg(stamp_time, frame_id: str, pose, covariance):
     """(x, y, yaw) and its 3×3 covariance → geometry_msgs/PoseWithCovarianceStamped (6×6:
     z, roll and pitch unknown, 1e6)."""
     from geometry_msgs.msg import PoseWithCovarianceStamped

@@ -45,7 +45,7 @@ from nav_msgs.msg import Path as PathMsg
 from rospy.numpy_msg import numpy_msg
 from sensor_msgs.msg import LaserScan
 from std_srvs.srv import Trigger, TriggerResponse
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from .. import se2
 from ..errors import ConfigError, InputRejected, MapFileError

@@ -23,7 +23,7 @@ from .. import se2
 from ..errors import ConfigError
 from .keyframes import Keyframe, KeyframeStore
 from .loop_closure import LoopCandidate, LoopCloser, LoopConfig
-from .matcher import OK, LocalMap, MatcherConfig, MatchResult, Prior, match, voxel_filter
+from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match, voxel_filter
 from .pose_graph import LOOP, ODOMETRY, PoseGraph, covariance_to_local
 
 # How a scan's pose was found.
@@ -444,7 +444,6 @@ class SlamEstimator:
         odometry went on; after a reboot give the pose with :meth:`relocalize`), matched with
         a wide prior against the saved keyframes nearest to it, and joined to the nearest
         one by an edge, so the new keyframes and the old map form one graph."""
-        cfg = self.config
         guess = self._relocalize_at
         if guess is None:
             correction = self._saved_map_to_odom if self._saved_map_to_odom is not None else np.zeros(3)

@@ -19,8 +19,8 @@ for the place; an unambiguous match with ``recovery_min_overlap`` of the scan wi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Optional, Tuple
+from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
