@@ -150,3 +150,28 @@ def test_evaluate_a_log_by_held_out_scans(tmp_path, capsys):
     code, _, err = run(["--log", bad], capsys)
     assert code == 2 and "line 9" in err
     assert math.isfinite(values["mean_score"])
+
+
+def test_run_experiments_writes_its_sections_of_the_document(runs, tmp_path):
+    """The simulated worlds' section and the logs' section are each replaced in place."""
+    import argparse
+
+    from ndt2d_mapping.commands import run_experiments as rx
+
+    r = runs["default"]
+    row = dict(r.scores.as_dict())
+    row.update(world="obstacles", preset="default", odometry="ideal", route_time=r.route_time, finished=True,
+               stop_and_scan=False, wall_time=r.wall_time, real_time_factor=r.real_time_factor, ate=r.ate,
+               loops_closed=r.loops_closed, _panel=(r.session.grid.parameters(), r.session.path[:, :2]))
+    doc = tmp_path / "experiments.md"
+    doc.write_text("# Experiments\n\n" + rx.LOGS_BEGIN + "\nthe logs' table\n" + rx.LOGS_END + "\n")
+    args = argparse.Namespace(output=str(doc), worlds=["obstacles"], seed=0)
+    table = rx.markdown_table([row])
+    rx.write_document(args, [row], table, ["- a note"])
+    text = doc.read_text()
+    assert text.count(rx.SIM_BEGIN) == 1 and "| obstacles | default | ideal |" in text
+    assert "the logs' table" in text                                    # the other section is kept
+    assert (tmp_path / "figures" / "experiments_obstacles.png").stat().st_size > 10000
+    rx.write_document(args, [row], table, ["- another note"])            # replaced, not appended
+    text = doc.read_text()
+    assert text.count(rx.SIM_BEGIN) == 1 and "- another note" in text and "- a note\n" not in text
