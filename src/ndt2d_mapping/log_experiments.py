@@ -17,7 +17,8 @@ from typing import Dict, List, Optional
 
 from .mapping import load_preset
 from .odometry_noise import LEVELS, corrupt_log
-from .offline import build, open_records
+from .commands.sources import open_records
+from .offline import build
 from .trajectory import Trajectory, evaluate, read_tum
 
 LOG_PRESETS = ("known_poses", "default")

@@ -15,6 +15,7 @@ from typing import Any, Dict, List, Mapping, Optional, Tuple
 import numpy as np
 import yaml
 
+from .resources import package_root
 from . import se2
 from .errors import ConfigError
 from .ndt import NDTConfig, NDTGrid
@@ -23,7 +24,7 @@ from .scan import NO_VALID_RANGES, ScanData, ScanRejected, beam_times, scan_poin
 from .slam.estimator import SlamConfig
 from .validation import BAD_POSE, MAX_CELLS, poses_finite
 
-PACKAGE_ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".."))
+PACKAGE_ROOT = package_root()
 PRESETS_DIR = os.path.join(PACKAGE_ROOT, "config", "presets")
 DEFAULT_PRESET = "default"
 POSE_SOURCES = ("tf", "odom")

@@ -1,6 +1,6 @@
 """Maps from recorded data at full speed (no ROS master, not in real time): the core of
 ``build_map``.  Sources yield (scan, laser pose) pairs; :func:`build` feeds them through
-the same :class:`~ndt2d_mapping.mapping.Mapper` as the node, with a progress callback.
+the same mappers as the node, with a progress callback (the inputs: ``commands/sources``).
 
 For data without ground truth, ``held_out`` builds the map from the even scans and
 scores the odd ones (share of their points inside some cell's k·σ ellipse, mean NDT
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import time
-import zlib
 from dataclasses import dataclass, field
 from typing import Callable, Dict, Iterator, List, Optional, Tuple
 
@@ -18,13 +17,11 @@ import numpy as np
 
 from . import se2
 from .carmen import CarmenLog, CarmenScan, LaserGeometry, laser_pose, read_carmen
-from .errors import LogFormatError, UntrustedFileError
 from .mapping import NO_POSE, MappingConfig
 from .metrics import HeldOutScores, score_held_out
 from .ndt import NDTGrid
 from .scan import deskewed_points, validate_scan
 from .session import MappingSession
-from .validation import read_bounded_lines
 
 
 @dataclass
@@ -61,25 +58,6 @@ def carmen_records(path: str, pose: str = "corrected", laser_offset: Optional[fl
         if not isinstance(record, CarmenScan):
             continue
         yield record.scan, (None if pose == "none" else laser_pose(record, pose, log.params, laser_offset))
-
-
-def open_records(path: str, **options) -> Tuple[Iterator[Tuple[object, np.ndarray]], object]:
-    """Records of a CARMEN log or a rosbag (by content), and the object that collects
-    what reading found (skipped types, the stopping error)."""
-    try:
-        with open(path, "rb") as probe:
-            head = probe.read(13)
-    except OSError as exc:
-        raise LogFormatError("{}: cannot open: {}".format(path, exc.strerror or exc)) from None
-    if head.startswith(b"#ROSBAG V2.0"):
-        from .nodes.bag_io import BagLog, bag_records  # rosbag needs the ROS Python packages
-
-        log = BagLog()
-        bag_options = {k: options[k] for k in ("topic", "odom_topic", "fixed_frame", "keep_partial") if k in options}
-        return bag_records(path, log=log, **bag_options), log
-    log = CarmenLog()
-    carmen_options = {k: options[k] for k in ("pose", "laser_offset", "geometry", "keep_partial") if k in options}
-    return carmen_records(path, log=log, **carmen_options), log
 
 
 def build(config: MappingConfig, records: Iterator[Tuple[object, np.ndarray]], source: str = "",
@@ -129,17 +107,3 @@ def held_out_scores(config: MappingConfig, poses: np.ndarray, scans: List[np.nda
     odd = [se2.transform_points(poses[k], scans[k]) for k in range(1, len(scans), 2)]
     points = np.vstack(odd) if odd else np.zeros((0, 2))
     return score_held_out(grid.parameters(), config.ndt.cell_size, points, config.ellipse_sigma)
-
-
-def count_scans(path: str) -> Optional[int]:
-    """Number of FLASER lines of a CARMEN log (for a progress bar), None for bags."""
-    try:
-        from .carmen import open_log
-
-        with open(path, "rb") as probe:
-            if probe.read(13).startswith(b"#ROSBAG V2.0"):
-                return None
-        with open_log(path) as stream:
-            return sum(1 for line in read_bounded_lines(stream) if line.startswith("FLASER"))
-    except (OSError, EOFError, zlib.error, LogFormatError, UntrustedFileError):   # reading proper will report it
-        return None

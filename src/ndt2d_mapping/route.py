@@ -12,9 +12,10 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
+from .resources import package_path
 from .errors import ConfigError
 
-ROUTES_DIR = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "config", "routes"))
+ROUTES_DIR = package_path("config", "routes")
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,8 @@ import yaml
 from ..carmen import NOT_CARMEN, LaserGeometry
 from ..errors import ConfigError, LogFormatError, WriteRefused
 from ..mapping import DEFAULT_PRESET, available_presets, load_preset
-from ..offline import build, count_scans, open_records
+from ..offline import build
+from .sources import count_scans, open_records
 from ..progress import Progress
 from ..validation import printable, shorten
 

@@ -146,7 +146,8 @@ def main(argv=None) -> int:
                     print("wrote " + args.plot)
             return 0
         if args.log:
-            from ..offline import build, open_records
+            from ..offline import build
+            from .sources import open_records
 
             config = load_preset(args.preset)
             records, _ = open_records(args.log)

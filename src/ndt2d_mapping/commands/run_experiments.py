@@ -17,9 +17,10 @@ import sys
 import time
 from typing import Dict, List
 
+from ..resources import package_path
 from ..experiments import ODOMETRY, PRESETS, WORLDS, run_mapping
 
-DOC = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "..", "docs", "experiments.md"))
+DOC = package_path("docs", "experiments.md")
 COLUMNS = [
     ("route_time", "time [s]", "{:.0f}"),
     ("cells", "cells", "{:d}"),

@@ -14,9 +14,10 @@ from typing import Dict, Optional, Tuple
 
 import numpy as np
 
+from ..resources import package_root
 from ..errors import ConfigError
 
-PACKAGE_ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", ".."))
+PACKAGE_ROOT = package_root()
 DEFAULT_XACRO = os.path.join(PACKAGE_ROOT, "urdf", "myrobot.xacro")
 
 

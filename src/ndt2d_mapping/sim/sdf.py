@@ -16,6 +16,7 @@ from typing import List, Optional, Sequence
 
 import numpy as np
 
+from ..resources import package_path
 from ..errors import WorldError
 from .robot_description import transform_from_xyz_rpy
 from .world import BOX, CYLINDER, PLANE, SPHERE, Primitive, World
@@ -267,7 +268,7 @@ def default_model_path(world_file: str) -> List[str]:
     """Where ``model://`` URIs are looked up: ``models/`` beside the world, the package's
     ``worlds/models``, then ``GAZEBO_MODEL_PATH``."""
     here = os.path.dirname(os.path.abspath(world_file))
-    package_models = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "..", "worlds", "models"))
+    package_models = package_path("worlds", "models")
     paths = [os.path.join(here, "models"), package_models]
     paths += [p for p in os.environ.get("GAZEBO_MODEL_PATH", "").split(os.pathsep) if p]
     unique = []

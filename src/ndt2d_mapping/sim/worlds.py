@@ -8,12 +8,13 @@ from typing import Dict, Optional, Tuple
 
 import yaml
 
+from ..resources import package_path
 from ..errors import ConfigError
 from .map_image import map_image_world
 from .sdf import load_sdf_world
 from .world import World
 
-WORLDS_DIR = os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", "..", "worlds"))
+WORLDS_DIR = package_path("worlds")
 INDEX_FILE = os.path.join(WORLDS_DIR, "worlds.yaml")
 DEFAULT_WORLD = "willow_garage"
 
