@@ -16,7 +16,8 @@ import yaml
 from ndt2d_mapping.errors import ConfigError
 from ndt2d_mapping.mapfile import load_map
 from ndt2d_mapping.mapping import (MOVING, NO_POSE, PRESETS_DIR, ROTATING, Mapper, MappingConfig, available_presets,
-                                   config_as_dict, load_preset, mapping_config_from_dict, ray_poses)
+                                   config_as_dict, load_preset, mapping_config_from_dict)
+from ndt2d_mapping.laser_poses import ray_poses
 from ndt2d_mapping.ndt import NDTConfig
 from ndt2d_mapping.occupancy import render_occupancy
 from ndt2d_mapping.poses import PoseHistory

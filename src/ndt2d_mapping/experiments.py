@@ -18,7 +18,8 @@ from typing import Callable, Dict, List, Optional, Tuple
 import numpy as np
 
 from . import se2
-from .mapping import MappingConfig, compose, load_preset, ray_poses
+from . import laser_poses
+from .mapping import MappingConfig, load_preset
 from .metrics import GroundTruthScores, score_against_truth, visible_surface_samples
 from .poses import PoseHistory
 from .route import RouteConfig, RouteFollower, load_route
@@ -120,7 +121,7 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
                 if sim.time > 1.0:   # as drive_route: a moment for the mapper to start, then follow the truth
                     sim.set_command(*follower.command(sim.time, truth))
                 true_path.append(truth)
-                truth_history.append(sim.time, tuple(compose(np.asarray(truth, dtype=float), laser_offset)))
+                truth_history.append(sim.time, tuple(laser_poses.mounted(truth, laser_offset)))
                 if progress is not None and step % (control_every * 20) == 0:
                     progress(min(1.0, follower.index / max(1, len(follower.targets))))
             if out.scan is not None:
@@ -165,9 +166,9 @@ def _integrate(session, config: MappingConfig, scan_data, history: PoseHistory, 
                     scan_time=scan_data.scan_time, range_min=scan_data.range_min, range_max=scan_data.range_max,
                     frame_id="laser")
     if config.pose_source == "tf":
-        poses = compose(ray_poses(scan, history), laser_offset)
+        poses = laser_poses.from_odometry(scan, history, laser_offset)
     else:
-        poses = compose(np.asarray(latest.pose, dtype=float), laser_offset)
+        poses = laser_poses.mounted(latest.pose, laser_offset)
     last = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
     motion = history.max_speeds(scan.stamp, last) if config.gating != "none" else None
     session.mapper.integrate(scan, poses, motion)

@@ -16,11 +16,9 @@ import numpy as np
 import yaml
 
 from .resources import package_root
-from . import se2
 from .errors import ConfigError
 from .ndt import NDTConfig, NDTGrid
-from .poses import PoseHistory
-from .scan import NO_VALID_RANGES, ScanData, ScanRejected, beam_times, scan_points, validate_scan
+from .scan import NO_VALID_RANGES, ScanData, ScanRejected, scan_points, validate_scan
 from .slam.estimator import SlamConfig
 from .validation import BAD_POSE, MAX_CELLS, poses_finite
 
@@ -160,22 +158,6 @@ class MapStatistics:
 
     def skip(self, reason: str) -> None:
         self.scans_skipped[reason] = self.scans_skipped.get(reason, 0) + 1
-
-
-def compose(pose, offset) -> np.ndarray:
-    """Pose(s) (…, 3) ⊕ offset (x, y, yaw) in the robot frame: the laser's pose."""
-    pose = np.asarray(pose, dtype=float)
-    if offset[0] == 0.0 and offset[1] == 0.0 and offset[2] == 0.0:
-        return pose
-    return se2.compose(pose, np.asarray(offset, dtype=float))
-
-
-def ray_poses(scan: ScanData, history: PoseHistory, tolerance: float = 0.0) -> np.ndarray:
-    """The laser pose at each beam's time, interpolated from ``history``: (N, 3), or
-    (3,) when the whole scan was taken at one instant (time_increment 0)."""
-    if scan.time_increment == 0.0:
-        return history.interpolate([scan.stamp], tolerance)[0]
-    return history.interpolate(beam_times(scan), tolerance)
 
 
 class MapperBase:

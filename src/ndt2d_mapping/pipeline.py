@@ -18,13 +18,15 @@ import math
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
 from . import se2
 from .errors import ConfigError
-from .mapping import NO_POSE, ray_poses
+from . import laser_poses
+from .laser_poses import Lookup
+from .mapping import NO_POSE
 from .poses import PoseHistory, PoseOutOfRange
 from .scan import ScanData, ScanRejected, deskewed_points, validate_scan
 from .session import MappingSession
@@ -37,10 +39,6 @@ MODES = (MAPPING, LOCALIZATION)
 TILTED = "tilted"
 NOT_LOCALIZED = "not_localized"
 
-# A transform: (x, y, yaw, tilt) of a frame in another at a time; tilt (rad) is how far
-# the frame's z axis leans from the fixed frame's.
-Transform = Tuple[float, float, float, float]
-Lookup = Callable[[str, str, float], Transform]     # (fixed frame, frame, time s) -> Transform
 
 
 @dataclass(frozen=True)
@@ -192,27 +190,6 @@ class OdometryTracker:
             return self.history.max_speeds(t0, t1)
 
 
-def sample_times(scan: ScanData) -> List[float]:
-    """The times a scan's laser pose is looked up at: the stamp, and for a sweep with a
-    time increment also its middle and last ray (poses in between interpolated)."""
-    if scan.time_increment == 0:
-        return [scan.stamp]
-    last = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
-    return [scan.stamp, (scan.stamp + last) / 2, last]
-
-
-def laser_poses_from_lookups(scan: ScanData, lookup: Lookup, fixed_frame: str) -> Tuple[np.ndarray, float]:
-    """(laser pose per ray (N, 3) or (3,) for an instantaneous scan, the largest tilt) from
-    ``lookup`` of ``scan.frame_id`` in ``fixed_frame`` at :func:`sample_times`."""
-    history = PoseHistory()
-    tilt = 0.0
-    for t in sample_times(scan):
-        x, y, yaw, lean = lookup(fixed_frame, scan.frame_id, t)
-        history.append(t, (x, y, yaw))
-        tilt = max(tilt, lean)
-    return ray_poses(scan, history), tilt
-
-
 class ScanPipeline:
     """Scans → poses → the mapper (or the localizer) → what the node publishes.
 
@@ -262,11 +239,11 @@ class ScanPipeline:
     def scan_poses(self, scan: ScanData) -> Tuple[np.ndarray, float]:
         """The laser pose per ray in the pose frame and the largest tilt."""
         if self.mapping.pose_source == "tf":
-            return laser_poses_from_lookups(scan, self.lookup, self.config.pose_frame)
+            return laser_poses.from_lookups(scan, self.lookup, self.config.pose_frame)
         latest = self.odometry.latest()
         if latest is None:
             raise PoseOutOfRange("no odometry received yet")
-        return se2.compose(latest[1], np.asarray(self.laser_offset(scan.frame_id))), 0.0
+        return laser_poses.mounted(latest[1], self.laser_offset(scan.frame_id)), 0.0
 
     # ------------------------------------------------------------------ the pipeline
     def process(self, scan: ScanData) -> ScanOutcome:

@@ -162,7 +162,7 @@ def _sim_node_child(name: str, seconds: float) -> None:
 # ------------------------------------------------------------------ mapping core
 def collect_scans(world: str = "willow_garage", seconds: float = 120.0):
     """Scans and per-ray poses from the simulator driving the world's route (in-process)."""
-    from ..mapping import ray_poses
+    from ..laser_poses import ray_poses
     from ..poses import PoseHistory
     from ..route import RouteFollower, load_route
     from ..scan import ScanData

@@ -25,7 +25,6 @@ import numpy as np
 import rosbag
 import rospy
 from rospy.numpy_msg import numpy_msg
-from geometry_msgs.msg import TransformStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
@@ -34,7 +33,7 @@ from ..carmen import (CarmenLog, CarmenOdom, CarmenScan, LaserGeometry, laser_of
                       read_carmen, timestamps_usable)
 from ..errors import ConfigError, InputRejected, LogFormatError
 from ..mapfile import atomic_path
-from ..mapping import compose, ray_poses
+from .. import laser_poses
 from ..poses import PoseHistory, PoseOutOfRange
 from ..scan import validate_scan
 from ..validation import MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES, MAX_POSE_SAMPLES, ROS_TIME_MAX, shorten
@@ -268,12 +267,12 @@ def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str
                 continue
             try:
                 if have_tf:
-                    poses = _tf_poses(buffer, fixed_frame, scan)
+                    poses = laser_poses.from_lookups(scan, _core_lookup(buffer), fixed_frame)[0]
                 elif len(history):
                     key = (base_frame, scan.frame_id)
                     if key not in offsets:
                         offsets[key] = _static_offset(buffer, base_frame, scan.frame_id)
-                    poses = compose(ray_poses(scan, history, tolerance=0.05), offsets[key])
+                    poses = laser_poses.from_odometry(scan, history, offsets[key], tolerance=0.05)
                 else:
                     raise LogFormatError("{}: no /tf and no nav_msgs/Odometry: the scans have no poses".format(path))
             except (PoseOutOfRange, tf2_py.TransformException):
@@ -292,14 +291,15 @@ def _static_offset(buffer, base: str, laser: str) -> Tuple[float, float, float]:
     return tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation)   # (checked on the way in)
 
 
-def _tf_poses(buffer, fixed_frame: str, scan) -> np.ndarray:
-    last = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
-    times = [scan.stamp] if scan.time_increment == 0 else [scan.stamp, (scan.stamp + last) / 2, last]
-    history = PoseHistory()
-    for t in times:
-        tr = buffer.lookup_transform_core(fixed_frame, scan.frame_id, conversions.ros_time(t)).transform
-        history.append(t, (tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation)))
-    return ray_poses(scan, history)
+def _core_lookup(buffer) -> laser_poses.Lookup:
+    """A :data:`~ndt2d_mapping.laser_poses.Lookup` on a tf2 BufferCore (times checked
+    before they reach tf2)."""
+
+    def lookup(fixed: str, frame: str, t: float):
+        tr = buffer.lookup_transform_core(fixed, frame, conversions.ros_time(t)).transform
+        return tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation), 0.0
+
+    return lookup
 
 
 def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometry: Optional[LaserGeometry] = None,
@@ -400,7 +400,7 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
                     written["messages"] += 1
                     static_written = True
                 # base_footprint = the laser pose moved back by the mounting offset.
-                robot = compose(laser_pose(record, pose, log.params), (-mounting, 0.0, 0.0))
+                robot = laser_poses.mounted(laser_pose(record, pose, log.params), (-mounting, 0.0, 0.0))
                 bag.write("/tf", TFMessage([conversions.transform_msg(scan.stamp, "odom", "base_footprint",
                                                                       tuple(float(v) for v in robot))]), stamp)
                 msg = LaserScan()
