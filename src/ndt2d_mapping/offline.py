@@ -2,9 +2,9 @@
 ``build_map``.  Sources yield (scan, laser pose) pairs; :func:`build` feeds them through
 the same mappers as the node, with a progress callback (the inputs: ``commands/sources``).
 
-For data without ground truth, ``held_out`` builds the map from the even scans and
-scores the odd ones (share of their points inside some cell's k·σ ellipse, mean NDT
-score).
+For data without ground truth, ``held_out`` scores the odd scans against a map of the
+even ones, each at its estimated pose (share of their points inside some cell's k·σ
+ellipse, mean NDT score); the map itself holds every scan.
 """
 from __future__ import annotations
 
