@@ -163,6 +163,9 @@ class SlamIntegration(unittest.TestCase):
         self.assertGreaterEqual(scores.precision_10cm, rospy.get_param("~min_precision_10cm"))
         self.assertLessEqual(scores.ghosts, rospy.get_param("~max_ghosts"))
         self.assertGreaterEqual(scores.coverage, rospy.get_param("~min_coverage"))
+        with self.lock:
+            first, last = self.truth.times[0], self.truth.times[-1]
+        estimates = [(s, p) for s, p in estimates if first <= s <= last]    # (the truth came a little later)
         stamps = np.array([s for s, _ in estimates])
         poses = np.array([p for _, p in estimates])
         error = se2.distance(poses, self.truth_at(stamps))

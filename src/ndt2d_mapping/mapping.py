@@ -57,9 +57,6 @@ class MappingConfig:
             raise ConfigError("parameter 'scan_matching: true' rebuilds the map from keyframes at their corrected "
                               "poses, which needs 'cell_update: exact' (got {!r}); the thesis's update rules trust the "
                               "poses they are given".format(self.ndt.cell_update))
-        if self.slam.scan_matching and self.pose_source != "tf":
-            raise ConfigError("parameter 'scan_matching: true' needs 'pose_source: tf' (odometry per ray, corrected "
-                              "by the matcher), got {!r}".format(self.pose_source))
         if self.pose_source not in POSE_SOURCES:
             raise ConfigError("parameter 'pose_source' must be one of {}, got {!r}".format(
                 ", ".join(POSE_SOURCES), self.pose_source))
