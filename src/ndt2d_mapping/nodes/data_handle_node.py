@@ -202,6 +202,8 @@ class Robot:
             try:
                 scan = conversions.scan_from_msg(msg)
                 outcome = self.pipeline.process(scan)
+            except rospy.ROSInterruptException:       # a tf wait cut short by the shutdown
+                return
             except InputRejected as rejected:
                 self.pipeline._skip(rejected.reason)
                 rospy.logwarn_throttle(5.0, "skipping a scan at t={:.2f}: {}".format(msg.header.stamp.to_sec(),
