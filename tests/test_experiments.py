@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from ndt2d_mapping.commands import evaluate_map
-from ndt2d_mapping.experiments import run_mapping
+from ndt2d_mapping.experiments import CommandScript, run_commands, run_mapping
 from ndt2d_mapping.mapfile import save_map
 
 from test_build_map import room_log
@@ -81,6 +81,46 @@ def test_runs_are_deterministic(runs):
     assert np.array_equal(a.true_path, b.true_path)
     ca, cb = a.session.grid.parameters(), b.session.grid.parameters()
     assert np.array_equal(ca.index, cb.index) and np.array_equal(ca.mean, cb.mean)
+
+
+# --------------------------------------------------------------------- a teleop-like drive
+# From the obstacles world's spawn (-4.1, -4.1) facing east, keys as a person presses
+# them: 0.5 and 1.0 m/s with abrupt stops, reversing at -0.5 and -1.0 m/s, turns on the
+# spot at 1 and 2 rad/s (each stop is a released key: the next command is (0, 0) at once).
+TELEOP_DRIVE = [(0.5, 0.0, 3.0), (0.0, 0.0, 1.5), (1.0, 0.0, 2.0), (0.0, 0.0, 1.5), (-0.5, 0.0, 2.0),
+                (0.0, 0.0, 1.5), (0.0, 1.0, math.pi / 2), (0.0, 0.0, 1.0), (0.3, 0.0, 3.0), (0.0, 0.0, 1.5),
+                (0.0, -2.0, 0.8), (0.0, 0.0, 1.0), (0.5, 0.0, 2.0), (0.0, 0.0, 1.5), (-1.0, 0.0, 1.0),
+                (0.0, 0.0, 1.5), (0.0, 2.0, 1.5), (0.0, 0.0, 1.0)]
+
+
+def test_command_script_holds_each_command_for_its_duration():
+    script = CommandScript([(0.5, 0.0, 2.0), (0.0, 1.0, 1.0)])
+    assert script.command(10.0) == (0.5, 0.0)          # the script starts at the first call
+    assert script.command(11.99) == (0.5, 0.0)
+    assert script.command(12.0) == (0.0, 1.0)
+    assert script.progress == pytest.approx(2.0 / 3.0)
+    assert not script.done
+    assert script.command(13.0) == (0.0, 0.0) and script.done
+    with pytest.raises(ValueError, match="segment 1"):
+        CommandScript([(0.5, 0.0, 1.0), (0.5, float("nan"), 1.0)])
+
+
+def test_a_teleop_drive_with_perfect_poses_leaves_no_ghosts():
+    """Issue 9: braking used to pitch the robot forward by up to 7.8 deg, and the laser,
+    0.20 m above the floor, hit the floor 1.5-2.5 m ahead: with perfect poses (the true
+    pose as odometry, the default preset) 124 of 322 cells (38.5 %) were ghosts."""
+    r = run_commands("obstacles", "default", TELEOP_DRIVE)
+    assert r.finished
+    # The script is 28.9 s, after the start-up second and before 2 s at rest.
+    assert r.route_time == pytest.approx(1.0 + sum(d for _, _, d in TELEOP_DRIVE) + 2.0, abs=0.1)
+    # It drove where the script says: 1.5 + 2.0 m east, 1.0 m back, 0.9 m north ...
+    assert r.true_path[:, 0].max() == pytest.approx(-0.6, abs=0.1)
+    assert r.true_path[:, 1].max() == pytest.approx(-3.2, abs=0.1)
+    assert r.stats["max_tilt_deg"] < 0.5
+    s = r.scores
+    assert s.cells > 150 and s.coverage > 0.9
+    assert s.ghosts == 0.0
+    assert s.precision_10cm > 0.95
 
 
 # --------------------------------------------------------------------- evaluate_map

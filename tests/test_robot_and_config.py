@@ -24,10 +24,11 @@ def test_drive_geometry_comes_from_the_xacro_properties():
 
 def test_urdf_has_the_frames_and_masses():
     urdf = process_xacro()
-    for frame in ("base_footprint", "base_link", "left_wheel_link", "right_wheel_link", "caster_link", "laser"):
+    for frame in ("base_footprint", "base_link", "left_wheel_link", "right_wheel_link", "front_caster_link",
+                  "rear_caster_link", "laser"):
         assert 'link name="{}"'.format(frame) in urdf
     masses = [float(m) for m in re.findall(r'<mass value="([^"]+)"', urdf)]
-    assert sum(masses) == pytest.approx(4.0 + 2 * 0.3 + 0.1 + 0.2)
+    assert sum(masses) == pytest.approx(4.0 + 2 * 0.3 + 2 * 0.1 + 0.2)
     assert urdf.count('type="continuous"') == 2
 
 

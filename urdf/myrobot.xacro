@@ -1,13 +1,27 @@
 <?xml version="1.0"?>
 <!--
   myrobot: a class (2,0) mobile robot - two independently driven wheels on one axle
-  and a passive caster - with a 360 degree 2D laser scanner at its origin, above the
-  body.  Frames (REP 105 / REP 120):
+  and two passive casters, one in front of it and one behind (as a Kobuki / TurtleBot 2)
+  - with a 360 degree 2D laser scanner at its origin, above the body.  Frames (REP 105 /
+  REP 120):
     base_footprint  on the ground, midway between the wheels; x forward, z up
     base_link       the same point at axle height (z = wheel_radius)
     left_wheel_link, right_wheel_link   continuous joints about the wheel axle (y)
-    caster_link     a frictionless ball behind the axle
+    rear_caster_link   a frictionless ball on the ground behind the axle
+    front_caster_link  a frictionless ball 1 mm above the ground ahead of the axle: the
+                    robot rests on three points (wheels and rear caster), and the front
+                    caster catches it before it can pitch forward by more than
+                    atan(0.001 / 0.12) = 0.48 degrees, whatever its load and however
+                    hard it brakes or bumps into something.  Four points on the ground
+                    would share the weight indeterminately: PyBullet then left the driven
+                    wheels 8 % of it, they slipped, and odometry was off by 0.77 m over
+                    the obstacles route (a real robot has a suspension for that).
     laser           the scan plane, directly above base_footprint
+  Top view (x forward = up, y = left; + = base_footprint, the laser above it):
+                    o           front caster, x = +0.12 (1 mm clearance)
+       [wheel]======+======[wheel]   y = +-0.17, on the axle x = 0
+                    o           rear caster, x = -0.20
+       body 0.40 x 0.30 m from x = -0.25 to +0.15; centre of mass 4 cm behind the axle
   The simulator reads wheel_radius and wheel_separation back from this description
   (the wheel collision cylinders and the wheel joint origins): one source of truth.
   Includes are relative to this file, so both the ROS 1 and the PyPI xacro read it.
@@ -27,8 +41,10 @@
   <xacro:property name="body_clearance" value="0.02"/>     <!-- ground to body bottom -->
   <xacro:property name="body_mass" value="4.0"/>
   <xacro:property name="caster_radius" value="0.025"/>
-  <xacro:property name="caster_x" value="-0.20"/>
-  <xacro:property name="caster_mass" value="0.1"/>
+  <xacro:property name="front_caster_x" value="0.12"/>   <!-- 3 cm inside the body's front edge -->
+  <xacro:property name="front_caster_clearance" value="0.001"/>  <!-- ball to ground at rest -->
+  <xacro:property name="rear_caster_x" value="-0.20"/>   <!-- 5 cm inside its rear edge -->
+  <xacro:property name="caster_mass" value="0.1"/>       <!-- each -->
   <xacro:property name="laser_height" value="0.20"/>       <!-- scan plane above ground -->
   <xacro:property name="laser_radius" value="0.035"/>
   <xacro:property name="laser_length" value="0.05"/>
@@ -100,23 +116,28 @@
   <xacro:wheel side="left" y_sign="1"/>
   <xacro:wheel side="right" y_sign="-1"/>
 
-  <link name="caster_link">
-    <visual>
-      <geometry><sphere radius="${caster_radius}"/></geometry>
-      <material name="wheel_black"/>
-    </visual>
-    <collision>
-      <geometry><sphere radius="${caster_radius}"/></geometry>
-    </collision>
-    <xacro:sphere_inertial mass="${caster_mass}" radius="${caster_radius}">
-      <origin xyz="0 0 0" rpy="0 0 0"/>
-    </xacro:sphere_inertial>
-  </link>
-  <joint name="caster_joint" type="fixed">
-    <parent link="base_link"/>
-    <child link="caster_link"/>
-    <origin xyz="${caster_x} 0 ${caster_radius - wheel_radius}" rpy="0 0 0"/>
-  </joint>
+  <!-- A caster ball, its lowest point clearance above the ground. -->
+  <xacro:macro name="caster" params="position x clearance">
+    <link name="${position}_caster_link">
+      <visual>
+        <geometry><sphere radius="${caster_radius}"/></geometry>
+        <material name="wheel_black"/>
+      </visual>
+      <collision>
+        <geometry><sphere radius="${caster_radius}"/></geometry>
+      </collision>
+      <xacro:sphere_inertial mass="${caster_mass}" radius="${caster_radius}">
+        <origin xyz="0 0 0" rpy="0 0 0"/>
+      </xacro:sphere_inertial>
+    </link>
+    <joint name="${position}_caster_joint" type="fixed">
+      <parent link="base_link"/>
+      <child link="${position}_caster_link"/>
+      <origin xyz="${x} 0 ${caster_radius + clearance - wheel_radius}" rpy="0 0 0"/>
+    </joint>
+  </xacro:macro>
+  <xacro:caster position="front" x="${front_caster_x}" clearance="${front_caster_clearance}"/>
+  <xacro:caster position="rear" x="${rear_caster_x}" clearance="0"/>
 
   <link name="laser">
     <visual>

@@ -6,14 +6,16 @@ What reaches the mapper mirrors the ROS pipeline: scans as the simulator publish
 them; laser poses per ray interpolated from the 50 Hz odometry (as the data_handle
 node does from tf) or, for ``pose_source: odom``, the odometry of the tick the scan
 was published; gating from the odometry history; route commands at 20 Hz from the true pose (as
-drive_route follows /ground_truth/odom).
+drive_route follows /ground_truth/odom).  :func:`run_commands` drives a scripted
+command sequence instead of a route (teleop-like: abrupt stops, reversing, turns on
+the spot).
 """
 from __future__ import annotations
 
 import math
 import time
 from dataclasses import dataclass, field, replace
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -22,6 +24,7 @@ from .metrics import GroundTruthScores, score_against_truth, visible_surface_sam
 from .poses import PoseHistory
 from .route import RouteConfig, RouteFollower, load_route
 from .scan import ScanData
+from .se2 import quaternion_tilt
 from .session import MappingSession
 from .sim.config import SimulatorConfig
 from .sim.raycast import RayCaster, subsample_path
@@ -66,23 +69,87 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
     (a name, a path or a MappingConfig).  ``sim_config`` defaults to the simulator's
     defaults with ``odometry_source: world`` (the thesis's Gazebo diff drive reported the
     true pose) and ``seed``."""
-    started = time.perf_counter()
     config: MappingConfig = preset if isinstance(preset, MappingConfig) else load_preset(preset)
-    name = config.preset
-    stop_and_scan = stops_for(name) if stop_and_scan is None else stop_and_scan
+    stop_and_scan = stops_for(config.preset) if stop_and_scan is None else stop_and_scan
     world_obj, spawn = resolve_world(world)
     _, waypoints = load_route(route or world)
     if max_waypoints is not None:
         waypoints = waypoints[:max_waypoints]
+    follower = RouteFollower(waypoints, replace(route_config or RouteConfig(), stop_and_scan=stop_and_scan))
+    return _drive_and_map(world, world_obj, spawn, config, follower, stop_and_scan, seed, sim_config, max_sim_time,
+                          progress)
+
+
+class CommandScript:
+    """A scripted drive, as a person at the keyboard gives it: ``segments`` of (linear
+    m/s, angular rad/s, duration s), each command held for its duration, the next one
+    given at once (a released key is an abrupt (0, 0): the drive then brakes at its
+    acceleration limit).  The same interface as :class:`~ndt2d_mapping.route.RouteFollower`:
+    :meth:`command` at the control rate, :attr:`done` after the last segment."""
+
+    def __init__(self, segments: Sequence[Tuple[float, float, float]]):
+        segments = [tuple(float(v) for v in segment) for segment in segments]
+        for index, segment in enumerate(segments):
+            if len(segment) != 3 or not all(math.isfinite(v) for v in segment) or segment[2] < 0:
+                raise ValueError("segment {} must be (linear, angular, duration >= 0), all finite; got {!r}".format(
+                    index, segment))
+        self.segments = segments
+        self.ends = np.cumsum([segment[2] for segment in segments])
+        self.start: Optional[float] = None
+        self.elapsed = 0.0
+        self.done = not segments
+
+    @property
+    def progress(self) -> float:
+        """Share of the script's time driven, 0 to 1."""
+        return 1.0 if self.done else min(1.0, self.elapsed / max(float(self.ends[-1]), 1e-9))
+
+    def command(self, t: float, pose: Sequence[float] = None) -> Tuple[float, float]:
+        """(linear, angular) at time ``t`` (s; the script starts at the first call)."""
+        if self.start is None:
+            self.start = t
+        self.elapsed = t - self.start
+        index = int(np.searchsorted(self.ends, self.elapsed, side="right"))
+        if index >= len(self.segments):
+            self.done = True
+            return 0.0, 0.0
+        linear, angular, _ = self.segments[index]
+        return linear, angular
+
+
+def run_commands(world, preset, segments: Sequence[Tuple[float, float, float]], *,
+                 spawn: Optional[Tuple[float, float, float]] = None, seed: int = 0,
+                 sim_config: Optional[SimulatorConfig] = None, settle: float = 2.0) -> RunResult:
+    """Map ``world`` (a name, a world file or a :class:`~ndt2d_mapping.sim.world.World`)
+    with ``preset`` while driving a :class:`CommandScript` of ``segments`` from ``spawn``
+    (default: the world's); ``settle`` s at rest after the last segment.  Defaults as
+    :func:`run_mapping` (the true pose as odometry)."""
+    config: MappingConfig = preset if isinstance(preset, MappingConfig) else load_preset(preset)
+    if isinstance(world, str):
+        world_obj, world_spawn = resolve_world(world)
+    else:
+        world_obj, world_spawn = world, None
+    spawn = spawn if spawn is not None else (world_spawn if world_spawn is not None else (0.0, 0.0, 0.0))
+    script = CommandScript(list(segments) + [(0.0, 0.0, settle)])
+    return _drive_and_map(world_obj.name, world_obj, spawn, config, script, False, seed, sim_config,
+                          max_sim_time=1.0 + float(script.ends[-1]) + 5.0, progress=None)
+
+
+def _drive_and_map(name: str, world_obj, spawn, config: MappingConfig, driver, stop_and_scan: bool, seed: int,
+                   sim_config: Optional[SimulatorConfig], max_sim_time: float,
+                   progress: Optional[Callable[[float], None]]) -> RunResult:
+    """Step the simulator, steer it with ``driver`` (``command(t, true pose)``, ``done``,
+    ``progress``) from the true pose at CONTROL_RATE and map every scan; then score."""
+    started = time.perf_counter()
     sim_config = sim_config or replace(SimulatorConfig(), odometry_source="world", seed=seed)
     sim_config = replace(sim_config, real_time_factor=0.0)
     urdf = process_xacro()
     geometry = read_drive_geometry(urdf)
     laser_offset = (geometry.laser_offset[0], geometry.laser_offset[1], 0.0)
-    follower = RouteFollower(waypoints, replace(route_config or RouteConfig(), stop_and_scan=stop_and_scan))
     session = MappingSession(config, "odom")
     history = PoseHistory(max_age=5.0)
     true_path: List[tuple] = []
+    max_tilt = 0.0
     with Simulation(world_obj, urdf, sim_config, spawn=spawn, geometry=geometry) as sim:
         control_every = max(1, int(round(sim_config.physics_rate / CONTROL_RATE)))
         latest = None
@@ -97,19 +164,20 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
                 latest = odom
                 history.append(odom.stamp, odom.pose, (odom.linear, odom.angular))
             if step % control_every == 0 and latest is not None:
-                truth = sim.true_pose()
+                truth = sim.ground_truth()
+                max_tilt = max(max_tilt, quaternion_tilt(*truth.orientation))
                 if sim.time > 1.0:   # as drive_route: a moment for the mapper to start, then follow the truth
-                    sim.set_command(*follower.command(sim.time, truth))
-                true_path.append(truth)
+                    sim.set_command(*driver.command(sim.time, truth.pose))
+                true_path.append(truth.pose)
                 if progress is not None and step % (control_every * 20) == 0:
-                    progress(min(1.0, follower.index / max(1, len(follower.targets))))
+                    progress(driver.progress)
             if out.scan is not None:
                 waiting.append(out.scan)
             # As the node waits for tf, a scan waits until odometry covers its last ray.
             while waiting and latest is not None and latest.stamp + 1e-9 >= waiting[0].stamp + \
                     waiting[0].time_increment * (len(waiting[0].ranges) - 1):
                 _integrate(session, config, waiting.pop(0), history, latest, laser_offset)
-            if follower.done:
+            if driver.done:
                 if finish_time is None:
                     finish_time = sim.time
                 elif sim.time >= finish_time + 1.0:
@@ -117,8 +185,10 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
         route_time = finish_time if finish_time is not None else sim.time
     path = np.array(true_path).reshape(-1, 3)
     scores = score_world(session, world_obj, path, geometry.laser_offset[2])
-    return RunResult(world, name, stop_and_scan, route_time, finish_time is not None, scores, session, path,
-                     time.perf_counter() - started, session.statistics())
+    stats = session.statistics()
+    stats["max_tilt_deg"] = math.degrees(max_tilt)
+    return RunResult(name, config.preset, stop_and_scan, route_time, finish_time is not None, scores, session, path,
+                     time.perf_counter() - started, stats)
 
 
 def _integrate(session, config: MappingConfig, scan_data, history: PoseHistory, latest, laser_offset) -> None:

@@ -100,6 +100,11 @@ class RouteFollower:
         self.stops = 0
 
     @property
+    def progress(self) -> float:
+        """Share of the targets reached, 0 to 1."""
+        return 1.0 if self.done else min(1.0, self.index / max(1, len(self.targets)))
+
+    @property
     def target(self) -> Optional[np.ndarray]:
         return None if self.done else self.targets[self.index][0]
 

@@ -42,6 +42,21 @@ def odometry_msg(odom, frame_id: str, child_frame_id: str) -> OdometryMsg:
     return msg
 
 
+def ground_truth_msg(truth, frame_id: str, child_frame_id: str) -> OdometryMsg:
+    """``ndt2d_mapping.sim.simulation.GroundTruth`` → nav_msgs/Odometry: the full 3D pose
+    (pitch and roll included) and twist in the child frame; covariances zero (exact)."""
+    msg = OdometryMsg()
+    msg.header.stamp = stamp(truth.stamp)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    pose, twist = msg.pose.pose, msg.twist.twist
+    pose.position.x, pose.position.y, pose.position.z = truth.position
+    pose.orientation = Quaternion(*truth.orientation)
+    twist.linear.x, twist.linear.y, twist.linear.z = truth.linear
+    twist.angular.x, twist.angular.y, twist.angular.z = truth.angular
+    return msg
+
+
 def transform_msg(seconds: float, frame_id: str, child_frame_id: str,
                   pose: Tuple[float, float, float], z: float = 0.0) -> TransformStamped:
     msg = TransformStamped()

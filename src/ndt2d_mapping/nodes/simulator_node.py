@@ -3,8 +3,8 @@
 Subscribes ``/cmd_vel`` (geometry_msgs/Twist).  Publishes, all messages of one physics
 tick with one stamp: ``/clock``, ``/odom`` (nav_msgs/Odometry) with tf
 ``odom → base_footprint``, ``/joint_states`` (the wheels, at ``~joint_states_rate``, 20 Hz), ``/laser``
-(sensor_msgs/LaserScan; stamp = first ray) and ``/ground_truth/odom`` (the true pose in
-the ``world`` frame).  Services ``~pause_physics``, ``~unpause_physics`` and ``~reset``
+(sensor_msgs/LaserScan; stamp = first ray) and ``/ground_truth/odom`` (the true 3D pose of
+``base_footprint`` in the ``world`` frame, pitch and roll included).  Services ``~pause_physics``, ``~unpause_physics`` and ``~reset``
 (std_srvs/Empty).  Parameters: ``config/simulator.yaml`` (every key commented there).
 """
 from __future__ import annotations
@@ -96,10 +96,8 @@ class SimulatorNode:
             self.joint_pub.publish(conversions.joint_state_msg(odom.stamp, [g.left_wheel_joint, g.right_wheel_joint],
                                                                positions, velocities))
         if self.truth_pub.get_num_connections():
-            linear, angular = self.sim.true_twist()
-            truth = Odometry(odom.stamp, self.sim.true_pose(), linear, angular,
-                             odom.pose_covariance * 0, odom.twist_covariance * 0)
-            self.truth_pub.publish(conversions.odometry_msg(truth, self.world_frame, self.base_frame))
+            self.truth_pub.publish(conversions.ground_truth_msg(self.sim.ground_truth(), self.world_frame,
+                                                                self.base_frame))
 
     @staticmethod
     def _own_clock() -> bool:

@@ -80,6 +80,28 @@ class LaserScanData:
 
 
 @dataclass
+class GroundTruth:
+    """The true state of ``base_footprint`` in the ``world`` frame, in 3D.
+
+    ``position``: (x, y, z) m; ``orientation``: quaternion (x, y, z, w), so pitch and
+    roll show when the robot tilts; ``linear`` (m/s) and ``angular`` (rad/s): (x, y, z)
+    velocities of the frame's origin, expressed in ``base_footprint`` itself (the child
+    frame, as nav_msgs/Odometry wants its twist)."""
+
+    stamp: float
+    position: Tuple[float, float, float]
+    orientation: Tuple[float, float, float, float]
+    linear: Tuple[float, float, float]
+    angular: Tuple[float, float, float]
+
+    @property
+    def pose(self) -> Tuple[float, float, float]:
+        """The planar part (x, y, yaw): yaw is the rotation about z, whatever the tilt."""
+        x, y, z, w = self.orientation
+        return self.position[0], self.position[1], math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@dataclass
 class StepOutput:
     """What became due during one physics step (all at ``time``)."""
 
@@ -225,9 +247,12 @@ class Simulation(PyBulletClient):
         try:
             with os.fdopen(handle, "w") as stream:
                 stream.write(with_root_inertia(urdf_xml))
+            # Not URDF_MERGE_FIXED_LINKS: PyBullet 3.2 merges a fixed link's mass at the
+            # link's frame and ignores its <inertial><origin>, which put the body's 4 kg on
+            # the axle instead of 5 cm behind it - and braking at 1 m/s² tipped the robot
+            # forward by 5-8 degrees.  Fixed links cost about 5 % more time per step.
             with _quiet_stdout():
-                robot = p.loadURDF(path, [0, 0, 0], flags=(p.URDF_USE_INERTIA_FROM_FILE | p.URDF_MERGE_FIXED_LINKS
-                                          | p.URDF_USE_IMPLICIT_CYLINDER),
+                robot = p.loadURDF(path, [0, 0, 0], flags=p.URDF_USE_INERTIA_FROM_FILE | p.URDF_USE_IMPLICIT_CYLINDER,
                                    physicsClientId=cid)
         finally:
             os.unlink(path)
@@ -242,12 +267,11 @@ class Simulation(PyBulletClient):
             p.setCollisionFilterGroupMask(robot, link, ROBOT_GROUP, 0xFFFF, physicsClientId=cid)
         for j in joints.values():  # no default motors: only the wheels are driven
             p.setJointMotorControl2(robot, j, p.VELOCITY_CONTROL, force=0, physicsClientId=cid)
-        for wheel in self._wheels:
-            p.changeDynamics(robot, wheel, lateralFriction=1.2, rollingFriction=0.0, spinningFriction=0.0,
-                             physicsClientId=cid)
-        # The merged base holds the caster ball: make it frictionless, as a caster is.
-        p.changeDynamics(robot, -1, lateralFriction=0.0, rollingFriction=0.0, spinningFriction=0.0,
-                         physicsClientId=cid)
+        # Only the wheels grip; every other link (the caster balls, the body) slides
+        # without friction, as a caster does.
+        for link in [-1] + list(joints.values()):
+            p.changeDynamics(robot, link, lateralFriction=1.2 if link in self._wheels else 0.0,
+                             rollingFriction=0.0, spinningFriction=0.0, physicsClientId=cid)
         info = p.getDynamicsInfo(robot, -1, physicsClientId=cid)
         # PyBullet reports the base's centre of mass; keep the URDF root frame's offset.
         self._root_to_com = (tuple(info[3]), tuple(info[4]))
@@ -316,9 +340,23 @@ class Simulation(PyBulletClient):
 
     def true_twist(self) -> Tuple[float, float]:
         """Ground-truth forward speed (m/s, in the robot frame) and yaw rate (rad/s)."""
-        lin, ang = self._p.getBaseVelocity(self._robot, physicsClientId=self._client)
-        _, _, yaw = self.true_pose()
-        return float(math.cos(yaw) * lin[0] + math.sin(yaw) * lin[1]), float(ang[2])
+        truth = self.ground_truth()
+        return truth.linear[0], truth.angular[2]
+
+    def ground_truth(self) -> GroundTruth:
+        """The true 3D pose and velocity of ``base_footprint`` now (see :class:`GroundTruth`)."""
+        p, cid = self._p, self._client
+        position, orientation = self._footprint_transform()
+        com, _ = p.getBasePositionAndOrientation(self._robot, physicsClientId=cid)
+        v_com, omega = p.getBaseVelocity(self._robot, physicsClientId=cid)
+        rotation = _quat_to_matrix(np.asarray(orientation, dtype=float))
+        omega = np.asarray(omega, dtype=float)
+        # PyBullet gives the velocity of the base's centre of mass; the frame's origin
+        # moves with v_com + ω × (origin − com) (the same rigid body).
+        velocity = np.asarray(v_com, dtype=float) + np.cross(omega, np.subtract(position, com))
+        linear, angular = rotation.T @ velocity, rotation.T @ omega
+        return GroundTruth(self.time, tuple(float(v) for v in position), tuple(float(v) for v in orientation),
+                           tuple(float(v) for v in linear), tuple(float(v) for v in angular))
 
     def wheel_states(self) -> Tuple[np.ndarray, np.ndarray]:
         """Wheel joint angles (rad) and speeds (rad/s), left then right."""
