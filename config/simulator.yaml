@@ -56,8 +56,10 @@ laser:
   rolling_scan: true
   # Direction of the first ray in the laser frame [rad] (default -pi: behind the robot).
   angle_min: -3.141592653589793
-  # Threads PyBullet casts the rays with; 0 = all cores (default 0).
-  ray_threads: 0
+  # Threads PyBullet casts the rays with; 0 = all cores (default 1: measured on 2 cores,
+  # PyBullet's thread pool cost more than it saved - willow_garage 1.1 ms per scan with
+  # one thread, 1.7 ms with both - and it takes the CPU the other nodes need).
+  ray_threads: 1
 
 # ---------------------------------------------------------------- drive (/cmd_vel)
 drive:

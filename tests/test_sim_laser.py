@@ -116,3 +116,39 @@ def test_rolling_scan_casts_each_ray_from_the_pose_of_its_own_moment():
     single = room_ranges(poses[-1, 0], poses[-1, 1], poses[-1, 2] + scan.angle_min
                          + scan.angle_increment * np.arange(720), HALF_X, HALF_Y)
     assert np.max(np.abs(scan.ranges - single)) > 0.1
+
+
+def test_two_stage_casting_gives_the_ranges_of_one_pass():
+    """The laser casts each ray first to a little beyond its previous range, then the
+    misses over the rest: the ranges must be exactly those of one full-length cast (done
+    here with PyBullet directly, from the laser poses the scan reports), whatever moves:
+    driving, turning, an obstacle appearing and going away behind the robot."""
+    from ndt2d_mapping.sim.simulation import WORLD_GROUP
+
+    world = World("corridor", [box(0.0, 2.0, 30.0, 0.2, name="north"), box(0.0, -2.0, 30.0, 0.2, name="south"),
+                               box(12.0, 0.0, 0.2, 3.8, name="end"), box(3.0, 1.0, 0.4, 0.4, name="pillar")])
+    with Simulation(world, robot_urdf(), exact_config(), spawn=(-3.0, 0.0, 0.0)) as sim:
+        p, cid = sim._p, sim._client
+        laser_z = sim.geometry.laser_offset[2]
+        checked = seconds_turning = 0
+        for step in range(240 * 8):
+            if step % 24 == 0:
+                turning = (step // 240) % 3 == 2          # every third second a turn on the spot
+                sim.set_command(0.0 if turning else 0.8, 2.0 if turning else 0.0)
+                seconds_turning += turning
+            out = sim.step()
+            if out.scan is None:
+                continue
+            scan = out.scan
+            x, y, yaw = scan.true_poses.T
+            angles = yaw + scan.angle_min + scan.angle_increment * np.arange(len(scan.ranges))
+            direction = np.column_stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)])
+            origin = np.column_stack([x, y, np.full_like(x, laser_z)])
+            results = p.rayTestBatch(origin + direction * scan.range_min, origin + direction * scan.range_max,
+                                     collisionFilterMask=WORLD_GROUP, physicsClientId=cid)
+            expected = np.array([scan.range_min + r[2] * (scan.range_max - scan.range_min) if r[0] >= 0 else np.inf
+                                 for r in results])
+            assert np.array_equal(np.isinf(scan.ranges), np.isinf(expected))
+            np.testing.assert_allclose(scan.ranges[np.isfinite(expected)], expected[np.isfinite(expected)], atol=1e-5)
+            checked += 1
+    assert checked >= 75 and seconds_turning >= 2

@@ -13,14 +13,15 @@ import math
 import sys
 import threading
 import time
+import warnings
 
 import rospy
-import tf2_ros
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry as OdometryMsg
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, LaserScan
 from std_srvs.srv import Empty, EmptyResponse
+from tf2_msgs.msg import TFMessage
 
 from ..errors import ConfigError, WorldError
 from ..sim.config import simulator_config_from_dict
@@ -28,6 +29,9 @@ from ..sim.robot_description import read_drive_geometry
 from ..sim.simulation import Odometry, Simulation
 from ..sim.worlds import DEFAULT_WORLD, resolve_world
 from . import conversions
+
+# s a subscriber may leave a message unread before it is disconnected (wall time).
+SEND_TIMEOUT = 2.0
 
 # Private parameters that are not part of SimulatorConfig.
 NODE_PARAMS = {"world": DEFAULT_WORLD, "odom_frame": "odom", "world_frame": "world",
@@ -51,12 +55,15 @@ class SimulatorNode:
         self._paused = False
         self._reset_requested = False
         self._pending_command = None
-        self.clock_pub = rospy.Publisher("/clock", Clock, queue_size=10)
-        self.odom_pub = rospy.Publisher("odom", OdometryMsg, queue_size=10)
-        self.truth_pub = rospy.Publisher("ground_truth/odom", OdometryMsg, queue_size=10)
-        self.joint_pub = rospy.Publisher("joint_states", JointState, queue_size=10)
-        self.laser_pub = rospy.Publisher("laser", LaserScan, queue_size=10)
-        self.tf = tf2_ros.TransformBroadcaster()
+        self.clock_pub = _direct_publisher("/clock", Clock)
+        self.odom_pub = _direct_publisher("odom", OdometryMsg)
+        self.truth_pub = _direct_publisher("ground_truth/odom", OdometryMsg)
+        self.joint_pub = _direct_publisher("joint_states", JointState)
+        self.laser_pub = _direct_publisher("laser", LaserScan)
+        self.tf_pub = _direct_publisher("/tf", TFMessage)     # what tf2_ros.TransformBroadcaster sends
+        self._publishers = (self.clock_pub, self.odom_pub, self.truth_pub, self.joint_pub, self.laser_pub,
+                            self.tf_pub)
+        self._guarded = set()
         rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=10)
         rospy.Service("~pause_physics", Empty, self._on_pause)
         rospy.Service("~unpause_physics", Empty, self._on_unpause)
@@ -88,7 +95,8 @@ class SimulatorNode:
     # ------------------------------------------------------------- publishing
     def _publish_odometry(self, odom: Odometry):
         self.odom_pub.publish(conversions.odometry_msg(odom, self.odom_frame, self.base_frame))
-        self.tf.sendTransform(conversions.transform_msg(odom.stamp, self.odom_frame, self.base_frame, odom.pose))
+        self.tf_pub.publish(TFMessage([conversions.transform_msg(odom.stamp, self.odom_frame, self.base_frame,
+                                                                 odom.pose)]))
         if odom.stamp + 1e-9 >= self._next_joint_time:   # the wheels only turn in RViz: a lower rate will do
             self._next_joint_time = odom.stamp + self._joint_period
             positions, velocities = self.sim.wheel_states()
@@ -145,6 +153,7 @@ class SimulatorNode:
                 continue
             out = sim.step()
             if out.clock:
+                bound_blocking(self._publishers, self._guarded)
                 stamp = conversions.stamp(out.time)
                 if own_clock:
                     rostime._set_rostime(stamp)
@@ -159,6 +168,42 @@ class SimulatorNode:
                     time.sleep(ahead)
                 elif ahead < -0.5:  # cannot keep up: do not try to catch up later
                     anchor_wall, anchor_sim = time.monotonic(), sim.time
+
+
+def _direct_publisher(topic: str, data_class) -> rospy.Publisher:
+    """A publisher that writes to its subscribers' sockets in the publishing thread
+    (rospy's ``queue_size=None``).  rospy's queued publishers hand every message to a
+    sender thread per subscriber and yield the GIL after each one: at 30x real time,
+    thousands of thread switches a second, which cost the node as much as its physics.
+    Writing directly is half the cost and delivers at once; a subscriber that reads too
+    slowly now slows the simulation (as a lockstep would) instead of losing messages, and
+    one that stops reading is disconnected after SEND_TIMEOUT (see
+    :func:`bound_blocking`)."""
+    with warnings.catch_warnings():   # rospy warns about queue_size=None, which is meant here
+        warnings.simplefilter("ignore")
+        return rospy.Publisher(topic, data_class, queue_size=None)
+
+
+def bound_blocking(publishers, guarded: set, timeout: float = SEND_TIMEOUT) -> None:
+    """Give each new subscriber connection of ``publishers`` (rospy.Publisher) a send
+    timeout of ``timeout`` s (rospy internals, guarded; ``guarded`` remembers the
+    connections seen).  The publishers write in the simulation's thread, so a subscriber
+    that stops reading would stop the simulation once its socket buffers are full; with
+    the timeout rospy drops that connection instead."""
+    for publisher in publishers:
+        for connection in getattr(getattr(publisher, "impl", None), "connections", ()):
+            if connection in guarded:
+                continue
+            guarded.add(connection)
+            sock = getattr(connection, "socket", None)
+            try:
+                if sock is not None and sock.gettimeout() is None:
+                    sock.settimeout(timeout)
+            except OSError:   # closed meanwhile: rospy drops it
+                pass
+    if len(guarded) > 1000:   # forget connections that are gone
+        live = {c for p in publishers for c in getattr(getattr(p, "impl", None), "connections", ())}
+        guarded &= live
 
 
 def read_params():

@@ -25,7 +25,7 @@ class LaserConfig:
     range_noise_stddev: float = 0.01    # m; Gaussian noise added before rounding
     rolling_scan: bool = True           # each ray cast at its own moment of the sweep
     angle_min: float = -math.pi         # rad; direction of the first ray (laser frame)
-    ray_threads: int = 0                # threads PyBullet casts the rays with (0: all cores)
+    ray_threads: int = 1                # threads PyBullet casts the rays with (0: all cores)
 
 
 @dataclass(frozen=True)

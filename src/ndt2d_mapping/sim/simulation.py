@@ -12,6 +12,7 @@ import contextlib
 import math
 import os
 import tempfile
+from operator import itemgetter
 from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
@@ -25,6 +26,11 @@ from .world import PLANE, World
 
 WORLD_GROUP = 0x2   # collision filter group of world geometry; laser rays hit only this
 ROBOT_GROUP = 0x1
+# The laser's first stage casts a ray to RAY_STAGE_FACTOR × its previous range +
+# RAY_STAGE_MARGIN (m); a second stage starts RAY_STAGE_OVERLAP (m) before that end.
+RAY_STAGE_FACTOR = 1.2
+RAY_STAGE_MARGIN = 0.3
+RAY_STAGE_OVERLAP = 1e-3
 
 
 @contextlib.contextmanager
@@ -115,11 +121,17 @@ def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """(..., 4) quaternions (x, y, z, w) → (..., 3, 3) rotation matrices."""
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    m = np.empty(q.shape[:-1] + (3, 3))
+    m[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    m[..., 0, 1] = 2 * (x * y - z * w)
+    m[..., 0, 2] = 2 * (x * z + y * w)
+    m[..., 1, 0] = 2 * (x * y + z * w)
+    m[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    m[..., 1, 2] = 2 * (y * z - x * w)
+    m[..., 2, 0] = 2 * (x * z - y * w)
+    m[..., 2, 1] = 2 * (y * z + x * w)
+    m[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return m
 
 
 def _yaw_quat(yaw: float) -> List[float]:
@@ -276,6 +288,10 @@ class Simulation(PyBulletClient):
         # PyBullet reports the base's centre of mass; keep the URDF root frame's offset.
         self._root_to_com = (tuple(info[3]), tuple(info[4]))
         self._com_to_root = p.invertTransform(info[3], info[4])
+        # With_root_inertia puts the root's inertia at its origin: then the base's centre
+        # of mass is base_footprint itself, and the per-step transform can be skipped.
+        self._root_is_com = (max(abs(v) for v in info[3]) < 1e-12
+                             and abs(abs(info[4][3]) - 1.0) < 1e-12)
         return robot
 
     # ------------------------------------------------------------------ schedules
@@ -322,6 +338,7 @@ class Simulation(PyBulletClient):
         self._odom_travel = 0.0
         self._wheel_angles = tuple(self.wheel_states()[0])
         self._scan = None
+        self._previous_ranges = None       # (true ranges (beams,), yaw of the first ray) of the last scan
         self._next_scan_time = self.time + self._scan_period
 
     def _footprint_transform(self) -> Tuple[tuple, tuple]:
@@ -330,6 +347,8 @@ class Simulation(PyBulletClient):
         PyBullet reports the base's centre of mass; the URDF root frame sits at a fixed
         offset from it (kept in ``self._com_to_root``)."""
         pos, orn = self._p.getBasePositionAndOrientation(self._robot, physicsClientId=self._client)
+        if self._root_is_com:
+            return pos, orn
         return self._p.multiplyTransforms(pos, orn, self._com_to_root[0], self._com_to_root[1])
 
     def true_pose(self) -> Tuple[float, float, float]:
@@ -348,15 +367,18 @@ class Simulation(PyBulletClient):
         p, cid = self._p, self._client
         position, orientation = self._footprint_transform()
         com, _ = p.getBasePositionAndOrientation(self._robot, physicsClientId=cid)
-        v_com, omega = p.getBaseVelocity(self._robot, physicsClientId=cid)
-        rotation = _quat_to_matrix(np.asarray(orientation, dtype=float))
-        omega = np.asarray(omega, dtype=float)
+        (vx, vy, vz), (wx, wy, wz) = p.getBaseVelocity(self._robot, physicsClientId=cid)
         # PyBullet gives the velocity of the base's centre of mass; the frame's origin
-        # moves with v_com + ω × (origin − com) (the same rigid body).
-        velocity = np.asarray(v_com, dtype=float) + np.cross(omega, np.subtract(position, com))
-        linear, angular = rotation.T @ velocity, rotation.T @ omega
-        return GroundTruth(self.time, tuple(float(v) for v in position), tuple(float(v) for v in orientation),
-                           tuple(float(v) for v in linear), tuple(float(v) for v in angular))
+        # moves with v_com + ω × (origin − com) (the same rigid body).  Plain floats:
+        # numpy costs more than the arithmetic on 3-vectors.
+        rx, ry, rz = position[0] - com[0], position[1] - com[1], position[2] - com[2]
+        vx, vy, vz = vx + wy * rz - wz * ry, vy + wz * rx - wx * rz, vz + wx * ry - wy * rx
+        m = p.getMatrixFromQuaternion(orientation)     # row-major R (world ← base_footprint)
+        linear = (m[0] * vx + m[3] * vy + m[6] * vz, m[1] * vx + m[4] * vy + m[7] * vz,
+                  m[2] * vx + m[5] * vy + m[8] * vz)
+        angular = (m[0] * wx + m[3] * wy + m[6] * wz, m[1] * wx + m[4] * wy + m[7] * wz,
+                   m[2] * wx + m[5] * wy + m[8] * wz)
+        return GroundTruth(self.time, tuple(position), tuple(orientation), linear, angular)
 
     def wheel_states(self) -> Tuple[np.ndarray, np.ndarray]:
         """Wheel joint angles (rad) and speeds (rad/s), left then right."""
@@ -511,21 +533,29 @@ class Simulation(PyBulletClient):
 
     def _cast(self, positions: np.ndarray, rotations: np.ndarray):
         """Cast every ray, ray i from base_footprint at positions[i] (beams, 3) with
-        rotations[i] (beams, 3, 3); store ranges (m, +inf on a miss) and laser poses."""
+        rotations[i] (beams, 3, 3); store ranges (m, +inf on a miss) and laser poses.
+
+        In two stages, with the ranges of one: each ray first only a little beyond the
+        range its direction had in the previous scan, then the rays that hit nothing
+        there over the rest of [range_min, range_max].  Bullet walks a ray's whole length
+        through the world's BVH even after a hit, so a long ray in a large world costs
+        far more than the few metres to the nearest wall (willow_garage: 1.6 → 1.2 ms
+        per scan)."""
         laser = self.config.laser
         dirs = np.einsum("kij,kj->ki", rotations, self._laser_dirs)
         origins = positions + np.einsum("kij,j->ki", rotations, self._laser_offset)
+        first_yaw = math.atan2(rotations[0, 1, 0], rotations[0, 0, 0])
+        limit = self._ray_limits(first_yaw)
         # Rays start at range_min, outside the robot's own body.
-        starts = origins + dirs * laser.range_min
-        ends = origins + dirs * laser.range_max
-        # (PyBullet reads numpy arrays directly, faster than from lists.)
-        results = self._p.rayTestBatch(np.ascontiguousarray(starts), np.ascontiguousarray(ends),
-                                       collisionFilterMask=WORLD_GROUP,
-                                       numThreads=laser.ray_threads, physicsClientId=self._client)
-        # One pass over PyBullet's tuples: the hit fraction, or -1 where nothing was hit.
-        fraction = np.fromiter((r[2] if r[0] >= 0 else -1.0 for r in results), dtype=float, count=len(results))
-        hit = fraction >= 0.0
-        ranges = laser.range_min + fraction * (laser.range_max - laser.range_min)
+        distance = self._ray_batch(origins, dirs, laser.range_min, limit)
+        again = np.flatnonzero(~np.isfinite(distance) & (limit < laser.range_max))
+        if len(again):
+            # From just before the first stage's end, so that a surface right there is hit.
+            near = limit[again] - RAY_STAGE_OVERLAP
+            distance[again] = self._ray_batch(origins[again], dirs[again], near, laser.range_max)
+        self._previous_ranges = (distance, first_yaw)
+        hit = np.isfinite(distance)
+        ranges = distance
         if laser.range_noise_stddev > 0:
             ranges = ranges + self._rng.normal(0.0, laser.range_noise_stddev, len(ranges))
         if laser.range_resolution > 0:
@@ -535,6 +565,36 @@ class Simulation(PyBulletClient):
         yaws = np.arctan2(rotations[:, 1, 0], rotations[:, 0, 0])
         self._scan["ranges"] = ranges.astype(np.float32)
         self._scan["poses"] = np.column_stack([origins[:, :2], yaws])
+
+    def _ray_limits(self, first_yaw: float) -> np.ndarray:
+        """(beams,) how far the first stage casts each ray (m): its direction's range in
+        the previous scan (beams shifted by the robot's turn since) plus a margin for
+        the motion between scans; range_max without a previous scan or hit."""
+        laser = self.config.laser
+        limit = np.full(laser.beams, laser.range_max)
+        if self._previous_ranges is None:
+            return limit
+        previous, previous_yaw = self._previous_ranges
+        shift = int(round(math.remainder(first_yaw - previous_yaw, 2 * math.pi) / self.angle_increment))
+        predicted = np.roll(previous, -shift)
+        known = np.isfinite(predicted)
+        limit[known] = np.minimum(laser.range_max, predicted[known] * RAY_STAGE_FACTOR + RAY_STAGE_MARGIN)
+        return limit
+
+    def _ray_batch(self, origins: np.ndarray, dirs: np.ndarray, near, far) -> np.ndarray:
+        """Distances (m) from ``origins`` along unit ``dirs`` to the first world surface
+        between ``near`` and ``far`` (scalars or per ray), +inf where there is none."""
+        near = np.broadcast_to(np.asarray(near, dtype=float), (len(origins),))
+        far = np.broadcast_to(np.asarray(far, dtype=float), (len(origins),))
+        # (PyBullet reads numpy arrays directly, faster than from lists.)
+        results = self._p.rayTestBatch(np.ascontiguousarray(origins + dirs * near[:, None]),
+                                       np.ascontiguousarray(origins + dirs * far[:, None]),
+                                       collisionFilterMask=WORLD_GROUP,
+                                       numThreads=self.config.laser.ray_threads, physicsClientId=self._client)
+        # PyBullet's tuples (object id, link, fraction, ...): id −1 where nothing was hit.
+        hit = np.fromiter(map(itemgetter(0), results), dtype=np.int64, count=len(results)) >= 0
+        fraction = np.fromiter(map(itemgetter(2), results), dtype=float, count=len(results))
+        return np.where(hit, near + fraction * (far - near), np.inf)
 
     def _finish_scan(self, time_increment: float) -> LaserScanData:
         laser = self.config.laser
