@@ -5,9 +5,10 @@
   <arg name="preset" default="default"/>
   <arg name="gui" default="false"/>
   <arg name="show_window" default="false"/>
-  <!-- 8x real time: much faster and the route driver and the mapper, Python nodes sharing
-       the machine with the simulator, fall behind it and the robot's turns get sloppy -->
-  <arg name="real_time_factor" default="8"/>
+  <!-- Up to 20x real time (0: as fast as the machine can).  The route driver keeps up: it
+       answers each pose as it arrives, and the robot stays level when a late command lets
+       the watchdog stop it.  20 rather than 0 leaves the mapper and the driver some CPU. -->
+  <arg name="real_time_factor" default="20"/>
   <arg name="stop_and_scan" default="false"/>
   <arg name="rolling_scan" default="true"/>
   <arg name="ideal_odometry" default="false"/>

@@ -131,3 +131,14 @@ def test_reset_returns_to_the_spawn_pose():
         assert (x, y) == pytest.approx((1.0, -1.0), abs=0.005) and yaw == pytest.approx(0.5, abs=0.005)
         assert sim.odometry().pose == pytest.approx((1.0, -1.0, 0.5), abs=0.005)
         assert sim.time > t   # time goes on
+
+
+def test_the_watchdog_counts_the_moving_commands_it_stops():
+    with Simulation(box_room(8, 8), robot_urdf(), exact_config()) as sim:
+        sim.set_command(0.3, 0.0)
+        sim.run(1.0)                        # one command: stopped 0.5 s later
+        assert sim.command_timeouts == 1
+        sim.set_command(0.0, 0.0)
+        sim.run(1.0)                        # a stop that expires is no event
+        drive(sim, 0.3, 0.2, 1.0)           # repeated at 10 Hz, then a zero command
+        assert sim.command_timeouts == 1

@@ -11,9 +11,10 @@ import subprocess
 import sys
 import time
 
+ROUTE_FINISHED = re.compile(r"route .* finished at t=([0-9.]+) s")
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 INTERESTING = re.compile(r"driving route|simulating world|data_handle: preset|route .* finished|map saved|"
-                         r"\[data_handle\]|ERROR|FATAL|Traceback|error", re.IGNORECASE)
+                         r"\[data_handle\]|\[simulator\]|cmd_timeout|ERROR|FATAL|Traceback|error", re.IGNORECASE)
 
 
 def main() -> int:
@@ -37,7 +38,11 @@ def main() -> int:
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, bufsize=1,
                                universal_newlines=True)
     try:
+        route_time = None
         for line in process.stdout:
+            finished = ROUTE_FINISHED.search(line)
+            if finished:
+                route_time = float(finished.group(1))
             if args.verbose or INTERESTING.search(line):
                 print("  " + line.rstrip()[:220], flush=True)
             if time.monotonic() - started > args.timeout:
@@ -59,6 +64,9 @@ def main() -> int:
     loaded = load_map(target)
     stats = loaded.statistics
     print("\ndemo finished in {:.0f} s: {} (preset {})".format(wall, args.world, args.preset))
+    if route_time:
+        print("  the route took {:.0f} s of sim time: {:.1f}x real time overall (start-up included)".format(
+            route_time, route_time / wall))
     print("  map: {}  picture: {}".format(os.path.relpath(target, ROOT),
                                            os.path.relpath(os.path.splitext(target)[0] + ".png", ROOT)))
     print("  cells: {:,} ({:,} drawn), points: {:,}, scans used: {:,} of {:,}".format(

@@ -158,3 +158,44 @@ class RouteFollower:
         if distance < 0.3:
             w = 0.0  # close to the goal the bearing swings; just roll onto it
         return v, w
+
+
+class PoseDrivenControl:
+    """Runs a follower (``command(t, pose)``, ``done``) from pose messages, in their own
+    time: :meth:`on_pose` with each pose's stamp (s, sim time) gives a command for the
+    first pose ``start_delay`` s after the first one and then for every pose at least
+    1/``rate`` s after the previous command, else None.
+
+    Driven by the poses rather than by a timer, a controller in another process keeps up
+    with a simulation that runs many times faster than real time: each command is
+    computed from the newest pose as soon as it arrives, and no /clock wake-ups are
+    needed in between."""
+
+    def __init__(self, follower, rate: float = 20.0, start_delay: float = 1.0):
+        if not (rate > 0 and math.isfinite(rate)):
+            raise ConfigError("parameter 'rate' must be a positive number, got {!r}".format(rate))
+        if not (start_delay >= 0 and math.isfinite(start_delay)):
+            raise ConfigError("parameter 'start_delay' must be >= 0, got {!r}".format(start_delay))
+        self.follower = follower
+        self.period = 1.0 / rate
+        self.start_delay = start_delay
+        self.first_stamp: Optional[float] = None
+        self.next_stamp: Optional[float] = None
+        self.commands = 0
+
+    @property
+    def done(self) -> bool:
+        return self.follower.done
+
+    def on_pose(self, stamp: float, pose: Sequence[float]) -> Optional[Tuple[float, float]]:
+        if self.first_stamp is None:
+            self.first_stamp = stamp
+            self.next_stamp = stamp + self.start_delay
+        if self.follower.done or stamp + 1e-9 < self.next_stamp:
+            return None
+        # On the schedule, so that the commands keep the rate; slots a late pose missed are skipped.
+        self.next_stamp += self.period
+        if self.next_stamp <= stamp:
+            self.next_stamp = stamp + self.period
+        self.commands += 1
+        return self.follower.command(stamp, pose)

@@ -10,6 +10,7 @@ tick with one stamp: ``/clock``, ``/odom`` (nav_msgs/Odometry) with tf
 from __future__ import annotations
 
 import math
+import socket
 import sys
 import threading
 import time
@@ -64,7 +65,8 @@ class SimulatorNode:
         self._publishers = (self.clock_pub, self.odom_pub, self.truth_pub, self.joint_pub, self.laser_pub,
                             self.tf_pub)
         self._guarded = set()
-        rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=10)
+        # tcp_nodelay: a command must not wait for the previous one's delayed ACK (40 ms).
+        rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=10, tcp_nodelay=True)
         rospy.Service("~pause_physics", Empty, self._on_pause)
         rospy.Service("~unpause_physics", Empty, self._on_unpause)
         rospy.Service("~reset", Empty, self._on_reset)
@@ -132,13 +134,15 @@ class SimulatorNode:
             import rospy.rostime as rostime
         rtf = sim.config.real_time_factor
         anchor_wall, anchor_sim = time.monotonic(), sim.time
-        warned = 0
+        warned = warned_timeout = 0.0
+        timeouts = 0
         while not rospy.is_shutdown():
             with self._lock:
                 command, self._pending_command = self._pending_command, None
                 reset, self._reset_requested = self._reset_requested, False
             if reset:
                 sim.reset()
+                timeouts = 0
                 rospy.loginfo("simulation reset: robot back at its spawn pose")
             if command is not None:
                 requested = command
@@ -153,13 +157,19 @@ class SimulatorNode:
                 continue
             out = sim.step()
             if out.clock:
-                bound_blocking(self._publishers, self._guarded)
+                configure_connections(self._publishers, self._guarded)
                 stamp = conversions.stamp(out.time)
                 if own_clock:
                     rostime._set_rostime(stamp)
                 self.clock_pub.publish(Clock(clock=stamp))
             if out.odometry is not None:
                 self._publish_odometry(out.odometry)
+                if sim.command_timeouts > timeouts:
+                    timeouts = sim.command_timeouts
+                    if time.monotonic() - warned_timeout > 5.0:
+                        warned_timeout = time.monotonic()
+                        rospy.logwarn("no /cmd_vel for {} s of sim time: the robot stops (drive/cmd_timeout; {} "
+                                      "time(s) since the start or reset)".format(sim.config.drive.cmd_timeout, timeouts))
             if out.scan is not None:
                 self.laser_pub.publish(conversions.laser_scan_msg(out.scan, self.laser_frame))
             if rtf > 0 and out.clock:
@@ -178,18 +188,19 @@ def _direct_publisher(topic: str, data_class) -> rospy.Publisher:
     Writing directly is half the cost and delivers at once; a subscriber that reads too
     slowly now slows the simulation (as a lockstep would) instead of losing messages, and
     one that stops reading is disconnected after SEND_TIMEOUT (see
-    :func:`bound_blocking`)."""
+    :func:`configure_connections`)."""
     with warnings.catch_warnings():   # rospy warns about queue_size=None, which is meant here
         warnings.simplefilter("ignore")
         return rospy.Publisher(topic, data_class, queue_size=None)
 
 
-def bound_blocking(publishers, guarded: set, timeout: float = SEND_TIMEOUT) -> None:
-    """Give each new subscriber connection of ``publishers`` (rospy.Publisher) a send
-    timeout of ``timeout`` s (rospy internals, guarded; ``guarded`` remembers the
-    connections seen).  The publishers write in the simulation's thread, so a subscriber
-    that stops reading would stop the simulation once its socket buffers are full; with
-    the timeout rospy drops that connection instead."""
+def configure_connections(publishers, guarded: set, timeout: float = SEND_TIMEOUT) -> None:
+    """Set up each new subscriber connection of ``publishers`` (rospy.Publisher; rospy
+    internals, guarded; ``guarded`` remembers the connections seen): a send timeout of
+    ``timeout`` s - the publishers write in the simulation's thread, so a subscriber that
+    stops reading would stop the simulation once its socket buffers are full; with the
+    timeout rospy drops that connection instead - and TCP_NODELAY, whatever the
+    subscriber asked for."""
     for publisher in publishers:
         for connection in getattr(getattr(publisher, "impl", None), "connections", ()):
             if connection in guarded:
@@ -199,6 +210,9 @@ def bound_blocking(publishers, guarded: set, timeout: float = SEND_TIMEOUT) -> N
             try:
                 if sock is not None and sock.gettimeout() is None:
                     sock.settimeout(timeout)
+                    # No Nagle: a small message (/clock, /odom, tf) goes out at once, instead of
+                    # waiting up to the receiver's delayed ACK (40 ms, 0.5 s of sim time at 13x).
+                    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             except OSError:   # closed meanwhile: rospy drops it
                 pass
     if len(guarded) > 1000:   # forget connections that are gone
@@ -253,4 +267,7 @@ def main():
         if not rospy.is_shutdown():  # publishing to a closed topic is how a shutdown ends the loop
             raise
     finally:
+        if sim.command_timeouts:
+            print("[simulator] the cmd_timeout watchdog stopped the robot {} time(s) since the start or last "
+                  "reset".format(sim.command_timeouts), flush=True)
         sim.close()

@@ -331,6 +331,7 @@ class Simulation(PyBulletClient):
             p.resetJointState(self._robot, wheel, 0.0, 0.0, physicsClientId=cid)
         self._command = (0.0, 0.0)
         self._command_time = -math.inf
+        self.command_timeouts = 0         # moving commands stopped by the cmd_timeout watchdog
         self._velocity = (0.0, 0.0)       # ramped (v, ω) being executed
         self._odom_pose = tuple(float(v) for v in self.spawn)
         self._odom_twist = (0.0, 0.0)
@@ -403,7 +404,12 @@ class Simulation(PyBulletClient):
         """Ramp (v, ω) towards the command within the acceleration limits and set the
         wheel motors' target speeds."""
         drive = self.config.drive
-        target = self._command if self.time - self._command_time <= drive.cmd_timeout else (0.0, 0.0)
+        target = self._command
+        if self.time - self._command_time > drive.cmd_timeout:
+            if target != (0.0, 0.0):
+                self.command_timeouts += 1     # a moving command expired: the watchdog stops the robot
+                self._command = target = (0.0, 0.0)
+            target = (0.0, 0.0)
         v, w = self._velocity
         dv = max(-drive.max_linear_acceleration * dt, min(drive.max_linear_acceleration * dt, target[0] - v))
         dw = max(-drive.max_angular_acceleration * dt, min(drive.max_angular_acceleration * dt, target[1] - w))
