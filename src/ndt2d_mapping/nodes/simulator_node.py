@@ -3,24 +3,26 @@
 Subscribes ``/cmd_vel`` (geometry_msgs/Twist).  Publishes, all messages of one physics
 tick with one stamp: ``/clock``, ``/odom`` (nav_msgs/Odometry) with tf
 ``odom → base_footprint``, ``/joint_states`` (the wheels, at ``~joint_states_rate``, 20 Hz), ``/laser``
-(sensor_msgs/LaserScan; stamp = first ray) and ``/ground_truth/odom`` (the true pose in
-the ``world`` frame).  Services ``~pause_physics``, ``~unpause_physics`` and ``~reset``
+(sensor_msgs/LaserScan; stamp = first ray) and ``/ground_truth/odom`` (the true 3D pose of
+``base_footprint`` in the ``world`` frame, pitch and roll included).  Services ``~pause_physics``, ``~unpause_physics`` and ``~reset``
 (std_srvs/Empty).  Parameters: ``config/simulator.yaml`` (every key commented there).
 """
 from __future__ import annotations
 
 import math
+import socket
 import sys
 import threading
 import time
+import warnings
 
 import rospy
-import tf2_ros
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry as OdometryMsg
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, LaserScan
 from std_srvs.srv import Empty, EmptyResponse
+from tf2_msgs.msg import TFMessage
 
 from ..errors import ConfigError, WorldError
 from ..sim.config import simulator_config_from_dict
@@ -28,6 +30,9 @@ from ..sim.robot_description import read_drive_geometry
 from ..sim.simulation import Odometry, Simulation
 from ..sim.worlds import DEFAULT_WORLD, resolve_world
 from . import conversions
+
+# s a subscriber may leave a message unread before it is disconnected (wall time).
+SEND_TIMEOUT = 2.0
 
 # Private parameters that are not part of SimulatorConfig.
 NODE_PARAMS = {"world": DEFAULT_WORLD, "odom_frame": "odom", "world_frame": "world",
@@ -51,13 +56,17 @@ class SimulatorNode:
         self._paused = False
         self._reset_requested = False
         self._pending_command = None
-        self.clock_pub = rospy.Publisher("/clock", Clock, queue_size=10)
-        self.odom_pub = rospy.Publisher("odom", OdometryMsg, queue_size=10)
-        self.truth_pub = rospy.Publisher("ground_truth/odom", OdometryMsg, queue_size=10)
-        self.joint_pub = rospy.Publisher("joint_states", JointState, queue_size=10)
-        self.laser_pub = rospy.Publisher("laser", LaserScan, queue_size=10)
-        self.tf = tf2_ros.TransformBroadcaster()
-        rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=10)
+        self.clock_pub = _direct_publisher("/clock", Clock)
+        self.odom_pub = _direct_publisher("odom", OdometryMsg)
+        self.truth_pub = _direct_publisher("ground_truth/odom", OdometryMsg)
+        self.joint_pub = _direct_publisher("joint_states", JointState)
+        self.laser_pub = _direct_publisher("laser", LaserScan)
+        self.tf_pub = _direct_publisher("/tf", TFMessage)     # what tf2_ros.TransformBroadcaster sends
+        self._publishers = (self.clock_pub, self.odom_pub, self.truth_pub, self.joint_pub, self.laser_pub,
+                            self.tf_pub)
+        self._guarded = set()
+        # tcp_nodelay: a command must not wait for the previous one's delayed ACK (40 ms).
+        rospy.Subscriber("cmd_vel", Twist, self._on_cmd_vel, queue_size=10, tcp_nodelay=True)
         rospy.Service("~pause_physics", Empty, self._on_pause)
         rospy.Service("~unpause_physics", Empty, self._on_unpause)
         rospy.Service("~reset", Empty, self._on_reset)
@@ -88,7 +97,8 @@ class SimulatorNode:
     # ------------------------------------------------------------- publishing
     def _publish_odometry(self, odom: Odometry):
         self.odom_pub.publish(conversions.odometry_msg(odom, self.odom_frame, self.base_frame))
-        self.tf.sendTransform(conversions.transform_msg(odom.stamp, self.odom_frame, self.base_frame, odom.pose))
+        self.tf_pub.publish(TFMessage([conversions.transform_msg(odom.stamp, self.odom_frame, self.base_frame,
+                                                                 odom.pose)]))
         if odom.stamp + 1e-9 >= self._next_joint_time:   # the wheels only turn in RViz: a lower rate will do
             self._next_joint_time = odom.stamp + self._joint_period
             positions, velocities = self.sim.wheel_states()
@@ -96,10 +106,8 @@ class SimulatorNode:
             self.joint_pub.publish(conversions.joint_state_msg(odom.stamp, [g.left_wheel_joint, g.right_wheel_joint],
                                                                positions, velocities))
         if self.truth_pub.get_num_connections():
-            linear, angular = self.sim.true_twist()
-            truth = Odometry(odom.stamp, self.sim.true_pose(), linear, angular,
-                             odom.pose_covariance * 0, odom.twist_covariance * 0)
-            self.truth_pub.publish(conversions.odometry_msg(truth, self.world_frame, self.base_frame))
+            self.truth_pub.publish(conversions.ground_truth_msg(self.sim.ground_truth(), self.world_frame,
+                                                                self.base_frame))
 
     @staticmethod
     def _own_clock() -> bool:
@@ -126,13 +134,15 @@ class SimulatorNode:
             import rospy.rostime as rostime
         rtf = sim.config.real_time_factor
         anchor_wall, anchor_sim = time.monotonic(), sim.time
-        warned = 0
+        warned = warned_timeout = 0.0
+        timeouts = 0
         while not rospy.is_shutdown():
             with self._lock:
                 command, self._pending_command = self._pending_command, None
                 reset, self._reset_requested = self._reset_requested, False
             if reset:
                 sim.reset()
+                timeouts = 0
                 rospy.loginfo("simulation reset: robot back at its spawn pose")
             if command is not None:
                 requested = command
@@ -147,12 +157,19 @@ class SimulatorNode:
                 continue
             out = sim.step()
             if out.clock:
+                configure_connections(self._publishers, self._guarded)
                 stamp = conversions.stamp(out.time)
                 if own_clock:
                     rostime._set_rostime(stamp)
                 self.clock_pub.publish(Clock(clock=stamp))
             if out.odometry is not None:
                 self._publish_odometry(out.odometry)
+                if sim.command_timeouts > timeouts:
+                    timeouts = sim.command_timeouts
+                    if time.monotonic() - warned_timeout > 5.0:
+                        warned_timeout = time.monotonic()
+                        rospy.logwarn("no /cmd_vel for {} s of sim time: the robot stops (drive/cmd_timeout; {} "
+                                      "time(s) since the start or reset)".format(sim.config.drive.cmd_timeout, timeouts))
             if out.scan is not None:
                 self.laser_pub.publish(conversions.laser_scan_msg(out.scan, self.laser_frame))
             if rtf > 0 and out.clock:
@@ -161,6 +178,46 @@ class SimulatorNode:
                     time.sleep(ahead)
                 elif ahead < -0.5:  # cannot keep up: do not try to catch up later
                     anchor_wall, anchor_sim = time.monotonic(), sim.time
+
+
+def _direct_publisher(topic: str, data_class) -> rospy.Publisher:
+    """A publisher that writes to its subscribers' sockets in the publishing thread
+    (rospy's ``queue_size=None``).  rospy's queued publishers hand every message to a
+    sender thread per subscriber and yield the GIL after each one: at 30x real time,
+    thousands of thread switches a second, which cost the node as much as its physics.
+    Writing directly is half the cost and delivers at once; a subscriber that reads too
+    slowly now slows the simulation (as a lockstep would) instead of losing messages, and
+    one that stops reading is disconnected after SEND_TIMEOUT (see
+    :func:`configure_connections`)."""
+    with warnings.catch_warnings():   # rospy warns about queue_size=None, which is meant here
+        warnings.simplefilter("ignore")
+        return rospy.Publisher(topic, data_class, queue_size=None)
+
+
+def configure_connections(publishers, guarded: set, timeout: float = SEND_TIMEOUT) -> None:
+    """Set up each new subscriber connection of ``publishers`` (rospy.Publisher; rospy
+    internals, guarded; ``guarded`` remembers the connections seen): a send timeout of
+    ``timeout`` s - the publishers write in the simulation's thread, so a subscriber that
+    stops reading would stop the simulation once its socket buffers are full; with the
+    timeout rospy drops that connection instead - and TCP_NODELAY, whatever the
+    subscriber asked for."""
+    for publisher in publishers:
+        for connection in getattr(getattr(publisher, "impl", None), "connections", ()):
+            if connection in guarded:
+                continue
+            guarded.add(connection)
+            sock = getattr(connection, "socket", None)
+            try:
+                if sock is not None and sock.gettimeout() is None:
+                    sock.settimeout(timeout)
+                    # No Nagle: a small message (/clock, /odom, tf) goes out at once, instead of
+                    # waiting up to the receiver's delayed ACK (40 ms, 0.5 s of sim time at 13x).
+                    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            except OSError:   # closed meanwhile: rospy drops it
+                pass
+    if len(guarded) > 1000:   # forget connections that are gone
+        live = {c for p in publishers for c in getattr(getattr(p, "impl", None), "connections", ())}
+        guarded &= live
 
 
 def read_params():
@@ -210,4 +267,7 @@ def main():
         if not rospy.is_shutdown():  # publishing to a closed topic is how a shutdown ends the loop
             raise
     finally:
+        if sim.command_timeouts:
+            print("[simulator] the cmd_timeout watchdog stopped the robot {} time(s) since the start or last "
+                  "reset".format(sim.command_timeouts), flush=True)
         sim.close()
