@@ -123,6 +123,18 @@ def test_a_teleop_drive_with_perfect_poses_leaves_no_ghosts():
     assert s.precision_10cm > 0.95
 
 
+@pytest.mark.parametrize("odometry", ["realistic", "bad"])
+def test_slam_keeps_a_teleop_drive_on_drifting_odometry_free_of_ghosts(odometry):
+    """The same keyboard-like drive (abrupt stops, reversing, turns on the spot) with the
+    simulator's wheel odometry: trusted as it is (known_poses) it doubles walls; SLAM
+    (the default preset) corrects it."""
+    trusted = run_commands("obstacles", "known_poses", TELEOP_DRIVE, odometry=odometry)
+    slam = run_commands("obstacles", "default", TELEOP_DRIVE, odometry=odometry)
+    assert trusted.scores.ghosts > 0.03 and trusted.ate > 0.05          # the odometry drifts ...
+    assert slam.scores.ghosts <= 0.01 and slam.scores.precision_10cm >= 0.97 and slam.ate < 0.02
+    assert slam.scores.coverage > 0.95
+
+
 # --------------------------------------------------------------------- evaluate_map
 def run(argv, capsys):
     code = evaluate_map.main([str(a) for a in argv])
