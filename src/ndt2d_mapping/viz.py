@@ -248,7 +248,8 @@ def save_comparison_png(path: str, panels, truth=None, title: str = "", k: float
 
     bounds = truth.bounds() if truth is not None else None
     aspect = (bounds[2] - bounds[0]) / max(1e-9, bounds[3] - bounds[1]) if bounds else 1.0
-    columns = len(panels) if aspect < 1.3 or len(panels) < 4 else 2   # wide worlds: two by two
+    # Up to four panels in a row (two for wide worlds); more go on further rows.
+    columns = min(len(panels), 2 if aspect >= 1.3 and len(panels) >= 4 else (3 if len(panels) > 4 else 4))
     rows = int(math.ceil(len(panels) / columns))
     width = panel_size * (1.4 if columns == 2 else 1.0)
     figure, axes = plt.subplots(rows, columns, figsize=(width * columns, width / max(aspect, 0.5) * rows + 0.6),
