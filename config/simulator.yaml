@@ -74,6 +74,25 @@ drive:
   # Without a new /cmd_vel for this long the robot stops [s] (default 0.5).
   cmd_timeout: 0.5
 
+# ---------------------------------------------------------------- the window (gui: true)
+# PyBullet's window, set by the `gui` launch argument, shows no debug panels; keys in it:
+# 1 camera behind the robot, 2 top view of the whole world, 3 free camera (PyBullet's
+# mouse controls move it), 4 laser drawing on/off (PyBullet's own keys stay: w
+# wireframe, g its panels back).
+gui_view:
+  # follow (behind the robot, turning with it) | top (the whole world from above) |
+  # free (where the mouse puts it) (default follow; launch argument gui_camera).
+  camera: follow
+  # Distance from the camera to the robot [m] and its look down from the horizontal
+  # [rad] when following (defaults 3.5 and -0.95, about 54 deg).
+  follow_distance: 3.5
+  follow_pitch: -0.95
+  # Draw the laser: its hits as red points and laser_lines of its rays dotted (default true, 48).
+  show_laser: true
+  laser_lines: 48
+  # Rate at which the camera follows and the laser drawing is renewed [Hz of wall time] (default 20).
+  refresh_rate: 20.0
+
 # ---------------------------------------------------------------- worlds
 # Height of the walls extruded from a map_server image world (world:=map.yaml) [m].
 map_wall_height: 1.0

@@ -4,6 +4,7 @@
   <arg name="world" default="willow_garage"/>
   <arg name="preset" default="default"/>
   <arg name="gui" default="false"/>
+  <arg name="gui_camera" default="follow"/>
   <arg name="show_window" default="false"/>
   <!-- Up to 20x real time (0: as fast as the machine can).  The route driver keeps up: it
        answers each pose as it arrives, and the robot stays level when a late command lets
@@ -20,6 +21,7 @@
   <include file="$(find ndt2d_mapping)/launch/sim.launch">
     <arg name="world" value="$(arg world)"/>
     <arg name="gui" value="$(arg gui)"/>
+    <arg name="gui_camera" value="$(arg gui_camera)"/>
     <arg name="real_time_factor" value="$(arg real_time_factor)"/>
     <arg name="rolling_scan" value="$(arg rolling_scan)"/>
     <arg name="ideal_odometry" value="$(arg ideal_odometry)"/>

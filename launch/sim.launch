@@ -5,6 +5,9 @@
   <arg name="world" default="willow_garage"/>
   <!-- true: open PyBullet's window (needs a display) -->
   <arg name="gui" default="false"/>
+  <!-- The window's camera: follow (behind the robot), top (the whole world) or free (the mouse's);
+       keys 1, 2, 3 in the window switch it -->
+  <arg name="gui_camera" default="follow"/>
   <!-- 1 real time, N times faster, 0 as fast as possible -->
   <arg name="real_time_factor" default="1.0"/>
   <!-- Spawn pose in the world frame; empty = the world's default (worlds/worlds.yaml) -->
@@ -30,6 +33,7 @@
     <rosparam command="load" file="$(find ndt2d_mapping)/config/simulator.yaml"/>
     <param name="world" value="$(arg world)"/>
     <param name="gui" value="$(arg gui)"/>
+    <param name="gui_view/camera" value="$(arg gui_camera)"/>
     <param name="real_time_factor" value="$(arg real_time_factor)"/>
     <param name="spawn_x" value="$(arg spawn_x)"/>
     <param name="spawn_y" value="$(arg spawn_y)"/>

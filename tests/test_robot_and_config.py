@@ -42,6 +42,9 @@ def test_urdf_has_the_frames_and_masses():
     ({"drive": {"top_speed": 3}}, "drive/top_speed"),
     ({"odom_rate": 500.0}, "odom_rate"),
     ({"spawn": [1, 2]}, "spawn"),
+    ({"gui_view": {"camera": "orbit"}}, "gui_view/camera"),
+    ({"gui_view": {"follow_pitch": 0.5}}, "gui_view/follow_pitch"),
+    ({"gui_view": {"laser_lines": -1}}, "gui_view/laser_lines"),
 ])
 def test_invalid_parameters_name_the_parameter(values, name):
     with pytest.raises(ConfigError, match=re.escape(name)):

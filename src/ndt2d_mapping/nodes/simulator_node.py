@@ -26,6 +26,7 @@ from tf2_msgs.msg import TFMessage
 
 from ..errors import ConfigError, WorldError
 from ..sim.config import simulator_config_from_dict
+from ..sim.gui import HELP as GUI_HELP
 from ..sim.robot_description import read_drive_geometry
 from ..sim.simulation import Odometry, Simulation
 from ..sim.worlds import DEFAULT_WORLD, resolve_world
@@ -261,6 +262,8 @@ def main():
                   "real_time_factor {}".format(world.name, len(world.primitives), *spawn, config.laser.beams,
                                                 config.laser.rate, " (rolling)" if config.laser.rolling_scan else "",
                                                 config.real_time_factor or "max"))
+    if sim.view is not None:
+        rospy.loginfo(GUI_HELP)
     try:
         SimulatorNode(sim, str(node["odom_frame"]), str(node["world_frame"]), rate).spin()
     except rospy.ROSException:

@@ -54,6 +54,21 @@ class OdometryNoise:
     yaw_drift: float = 0.0005
 
 
+GUI_CAMERAS = ("follow", "top", "free")
+
+
+@dataclass(frozen=True)
+class GuiConfig:
+    """PyBullet's window (``gui: true``): what it shows and where its camera looks."""
+
+    camera: str = "follow"              # follow: behind the robot | top: the whole world from above | free: the mouse's
+    follow_distance: float = 3.5        # m from the camera to the robot (follow)
+    follow_pitch: float = -0.95         # rad, the camera's look down from the horizontal (follow; -pi/2 straight down)
+    show_laser: bool = True             # the laser's hits as red points and some of its rays dotted
+    laser_lines: int = 48               # rays per scan drawn (dotted, to the hit; 0: the hits only)
+    refresh_rate: float = 20.0          # Hz of wall time at which the camera and the laser drawing follow
+
+
 @dataclass(frozen=True)
 class SimulatorConfig:
     physics_rate: float = 240.0               # Hz, physics steps per simulated second
@@ -64,6 +79,7 @@ class SimulatorConfig:
     odometry_source: str = "encoders"         # encoders | world (the true pose, as Gazebo's odometrySource world)
     seed: int = 0                             # random seed of laser and odometry noise
     gui: bool = False                         # PyBullet's window instead of DIRECT mode
+    gui_view: GuiConfig = field(default_factory=GuiConfig)  # the window's camera and drawing
     spawn: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # x, y (m), yaw (rad) in the world
     map_wall_height: float = 1.0              # m, walls extruded from map_server images
     laser: LaserConfig = field(default_factory=LaserConfig)
@@ -132,6 +148,8 @@ _DRIVE_LIMITS = {name: (0.0, True, None) for name in (
     "max_linear_speed", "max_angular_speed", "max_linear_acceleration", "max_angular_acceleration",
     "wheel_torque", "cmd_timeout")}
 _NOISE_LIMITS = {"wheel_slip_stddev": (0.0, False, None), "yaw_drift": (None, False, None)}
+_GUI_LIMITS = {"follow_distance": (0.0, True, None), "follow_pitch": (-1.5708, False, 0.0),
+               "laser_lines": (0, False, 100000), "refresh_rate": (0.0, True, None)}
 _TOP_LIMITS = {"physics_rate": (0.0, True, 10000.0), "odom_rate": (0.0, True, None),
                "clock_rate": (0.0, True, None), "real_time_factor": (0.0, False, None),
                "map_wall_height": (0.0, True, None)}
@@ -143,7 +161,7 @@ def simulator_config_from_dict(values: Mapping[str, Any]) -> SimulatorConfig:
     values = dict(values)
     sections = {}
     for key, cls, limits in (("laser", LaserConfig, _LASER_LIMITS), ("drive", DriveConfig, _DRIVE_LIMITS),
-                             ("odometry_noise", OdometryNoise, _NOISE_LIMITS)):
+                             ("odometry_noise", OdometryNoise, _NOISE_LIMITS), ("gui_view", GuiConfig, _GUI_LIMITS)):
         section = values.pop(key, {}) or {}
         if not isinstance(section, Mapping):
             raise ConfigError("parameter {!r} must be a mapping, got {!r}".format(key, section))
@@ -163,6 +181,9 @@ def simulator_config_from_dict(values: Mapping[str, Any]) -> SimulatorConfig:
     if laser.range_max <= laser.range_min:
         raise ConfigError("parameter 'laser/range_max' ({}) must exceed 'laser/range_min' ({})".format(
             laser.range_max, laser.range_min))
+    if config.gui_view.camera not in GUI_CAMERAS:
+        raise ConfigError("parameter 'gui_view/camera' must be one of {}, got {!r}".format(
+            ", ".join(GUI_CAMERAS), config.gui_view.camera))
     if config.odom_rate > config.physics_rate:
         raise ConfigError("parameter 'odom_rate' ({}) must not exceed 'physics_rate' ({})".format(
             config.odom_rate, config.physics_rate))

@@ -20,6 +20,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from .config import SimulatorConfig
+from .gui import GuiView
 from .robot_description import DriveGeometry, read_drive_geometry, with_root_inertia
 from .static_geometry import tile_meshes
 from .world import PLANE, World
@@ -194,6 +195,11 @@ class Simulation(PyBulletClient):
         p.setPhysicsEngineParameter(numSolverIterations=20, physicsClientId=self._client)
         self._world_bodies = self._load_world()
         self._robot = self._load_robot(urdf_xml)
+        self.view: Optional[GuiView] = None
+        if config.gui:
+            footprint = world.footprint(self.geometry.laser_offset[2])
+            self.view = GuiView(p, self._client, config.gui_view, footprint.bounds(), self.geometry.laser_offset[2],
+                                self._world_top)
         self._step_index = 0
         self._laser_dirs = None
         self._init_laser()
@@ -213,7 +219,9 @@ class Simulation(PyBulletClient):
                 pos = prim.pose[:3, 3].tolist()
                 bodies.append(p.createMultiBody(0, shape, basePosition=pos, physicsClientId=cid))
         static = [prim for prim in self.world.primitives if prim.static and prim.kind != PLANE]
+        self._world_top = 0.0          # m, the highest point of the static geometry
         for vertices, faces in tile_meshes(static):
+            self._world_top = max(self._world_top, float(vertices[:, 2].max()))
             shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices.tolist(),
                                            indices=faces.reshape(-1).tolist(),
                                            flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid)
@@ -621,7 +629,13 @@ class Simulation(PyBulletClient):
         self._p.stepSimulation(physicsClientId=self._client)
         self._step_index = step
         out = StepOutput(self.time)
-        out.scan = self._laser_step(self._footprint_transform())
+        now = self._footprint_transform()
+        out.scan = self._laser_step(now)
+        if self.view is not None:
+            (qx, qy, qz, qw) = now[1]
+            self.view.update((now[0][0], now[0][1], math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))))
+            if out.scan is not None:
+                self.view.show_scan(out.scan)
         if odom_due:
             out.odometry = self._update_odometry()
         out.clock = self._due(self._clock_period, step) or out.odometry is not None or out.scan is not None
