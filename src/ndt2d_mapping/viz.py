@@ -7,7 +7,7 @@ take in every ellipse.  Without a display, use the Agg backend and :meth:`save`.
 from __future__ import annotations
 
 import math
-from typing import Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -36,10 +36,20 @@ def use_backend(show_window: bool) -> str:
 
 
 class MapFigure:
-    """A figure showing an NDT map; :meth:`update` redraws it from new cell parameters."""
+    """A figure showing an NDT map; :meth:`update` redraws it from new cell parameters.
+
+    The axes fill the window (fixed margins in inches, kept on resize) and the view is
+    widened to the window's shape, so an equal-aspect map leaves no empty band.  With
+    ``on_save`` (returns the paths it wrote, e.g. the map file) and/or ``window_png`` (a
+    PNG of the window), the key ``s`` and a "Save map" button save them.
+    """
+
+    # Margins around the axes, inches: room for the tick labels, axis labels and title.
+    MARGINS = dict(left=0.75, right=0.15, bottom=0.55, top=0.4)
 
     def __init__(self, k: float = 3.0, title: str = "NDT map", figsize=(8, 8), dpi: int = 100,
-                 ellipse_color=(0.12, 0.35, 0.75), edges: bool = False):
+                 ellipse_color=(0.12, 0.35, 0.75), edges: bool = False,
+                 on_save: Optional[Callable[[], Sequence[str]]] = None, window_png: Optional[str] = None):
         """``edges``: outline every ellipse (nicer pictures, but drawing takes about
         2.5 times as long); the live window fills them only."""
         import matplotlib.pyplot as plt
@@ -48,7 +58,8 @@ class MapFigure:
         self._EllipseCollection = EllipseCollection
         self.k = k
         self.figure, self.ax = plt.subplots(figsize=figsize, dpi=dpi)
-        self.ax.set_aspect("equal")
+        # datalim: the limits, not the box, give way to the equal aspect.
+        self.ax.set_aspect("equal", adjustable="datalim")
         self.ax.set_xlabel("x [m]")
         self.ax.set_ylabel("y [m]")
         self.ax.grid(True, linewidth=0.3, alpha=0.5)
@@ -61,9 +72,74 @@ class MapFigure:
         self.robot_marker = None
         self.status = self.ax.text(0.01, 0.99, "", transform=self.ax.transAxes, va="top", fontsize=8,
                                    bbox=dict(facecolor="white", alpha=0.7, edgecolor="none"))
-        self.view: Optional[Tuple[float, float, float, float]] = None
+        self.view: Optional[Tuple[float, float, float, float]] = None   # what must be seen (grows only)
         self._background = None      # the axes without the map, for redrawing only what changes
         self._background_key = None
+        self.on_save = on_save
+        self.window_png = window_png
+        self.save_button = None
+        self._notice, self._notice_until = "", -math.inf
+        self._layout()
+        self.figure.canvas.mpl_connect("resize_event", lambda _event: self._layout())
+        if on_save is not None or window_png is not None:
+            self._add_saving()
+
+    def _layout(self) -> None:
+        """Place the axes with the fixed margins for the figure's current size."""
+        width, height = self.figure.get_size_inches()
+        m = self.MARGINS
+        self.figure.subplots_adjust(left=min(0.4, m["left"] / width), right=max(0.6, 1 - m["right"] / width),
+                                    bottom=min(0.4, m["bottom"] / height), top=max(0.6, 1 - m["top"] / height))
+        if self.save_button is not None:
+            self.save_button.ax.set_position(self._button_box())
+        if self.view is not None:
+            self._show_view()
+
+    def _button_box(self) -> List[float]:
+        """Figure coordinates of the save button: the top right corner, above the axes."""
+        width, height = self.figure.get_size_inches()
+        w, h = 1.0 / width, 0.3 / height
+        return [1 - w - 0.05 / width, 1 - h - 0.05 / height, w, h]
+
+    def _add_saving(self) -> None:
+        import matplotlib
+        from matplotlib.widgets import Button
+
+        # "s" is matplotlib's own key for its save dialog: here it saves the map.
+        matplotlib.rcParams["keymap.save"] = [key for key in matplotlib.rcParams["keymap.save"] if key != "s"]
+        self.figure.canvas.mpl_connect("key_press_event", self._on_key)
+        self.save_button = Button(self.figure.add_axes(self._button_box()), "Save map (s)")
+        self.save_button.label.set_fontsize(8)
+        self.save_button.on_clicked(lambda _event: self.save_now())
+
+    def _on_key(self, event) -> None:
+        if event.key == "s":
+            self.save_now()
+
+    def save_now(self) -> List[str]:
+        """What the key ``s`` and the button do: the window as a PNG (``window_png``) and
+        whatever ``on_save`` writes; returns the paths and shows them in the window."""
+        import time
+
+        written: List[str] = []
+        try:
+            if self.window_png:
+                self.save(self.window_png, tight=False)
+                written.append(self.window_png)
+            if self.on_save is not None:
+                written.extend(self.on_save())
+            self._notice = "saved " + ", ".join(written)
+        except (OSError, ValueError) as error:
+            self._notice = "could not save: {}".format(error)
+        self._notice_until = time.monotonic() + 10.0
+        self.status.set_text(self._status_text(self.status.get_text()))
+        return written
+
+    def _status_text(self, subtitle: str) -> str:
+        import time
+
+        subtitle = subtitle.split("\n")[0]
+        return subtitle + ("\n" + self._notice if time.monotonic() < self._notice_until else "")
 
     def _grow_view(self, bounds: Optional[Tuple[float, float, float, float]], centre: Tuple[float, float]):
         if self.view is None:
@@ -72,7 +148,22 @@ class MapFigure:
         if bounds is not None:
             x0, y0, x1, y1 = self.view
             self.view = (min(x0, bounds[0]), min(y0, bounds[1]), max(x1, bounds[2]), max(y1, bounds[3]))
+        self._show_view()
+
+    def _show_view(self) -> None:
+        """Limits that show ``self.view`` at equal scale and fill the axes: the view
+        widened, about its centre, to the shape of the axes box."""
         x0, y0, x1, y1 = self.view
+        box = self.ax.get_position()
+        width, height = self.figure.get_size_inches()
+        box_aspect = (box.width * width) / max(1e-9, box.height * height)     # width / height
+        view_w, view_h = x1 - x0, y1 - y0
+        if view_w / view_h < box_aspect:
+            extra = (view_h * box_aspect - view_w) / 2
+            x0, x1 = x0 - extra, x1 + extra
+        else:
+            extra = (view_w / box_aspect - view_h) / 2
+            y0, y1 = y0 - extra, y1 + extra
         self.ax.set_xlim(x0, x1)
         self.ax.set_ylim(y0, y1)
 
@@ -105,7 +196,7 @@ class MapFigure:
             bounds = pb if bounds is None else (min(bounds[0], pb[0]), min(bounds[1], pb[1]),
                                                 max(bounds[2], pb[2]), max(bounds[3], pb[3]))
         self._grow_view(bounds, centre)
-        self.status.set_text(subtitle)
+        self.status.set_text(self._status_text(subtitle))
 
     def _dynamic(self):
         return [a for a in (self.collection, self.path_line, self.robot_marker, self.status) if a is not None]
@@ -147,12 +238,13 @@ class MapFigure:
         canvas.blit(self.figure.bbox)
         canvas.flush_events()
 
-    def save(self, path: str) -> None:
-        """Write a PNG atomically (a full drawing)."""
+    def save(self, path: str, tight: bool = True) -> None:
+        """Write a PNG atomically (a full drawing); ``tight``: cropped to what is drawn,
+        else the whole window."""
         from .mapfile import atomic_write
 
         with atomic_write(path, "wb") as stream:
-            self.figure.savefig(stream, format="png", bbox_inches="tight")
+            self.figure.savefig(stream, format="png", bbox_inches="tight" if tight else None)
 
     def close(self) -> None:
         import matplotlib.pyplot as plt

@@ -389,7 +389,14 @@ def main():
     if params["show_window"]:
         from ..viz import MapFigure
 
-        window = MapFigure(k=config.ellipse_sigma, title="NDT map ({})".format(config.preset))
+        def save_from_window():   # the key s and the window's button: the map as ~save_map does
+            written = robot.save()
+            rospy.loginfo("map saved from the window: {}".format(", ".join(written.values())))
+            return list(written.values())
+
+        saving = {} if backend == "Agg" else dict(
+            on_save=save_from_window, window_png=os.path.splitext(robot.save_path)[0] + "_window.png")
+        window = MapFigure(k=config.ellipse_sigma, title="NDT map ({})".format(config.preset), **saving)
         if backend != "Agg":
             import matplotlib.pyplot as plt
 
