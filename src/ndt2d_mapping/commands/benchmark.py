@@ -111,20 +111,26 @@ def _init_node(name: str) -> None:
         rospy.init_node(name, anonymous=True, disable_signals=True)
 
 
+SUBSCRIBED = ("/odom", "/tf", "/laser", "/ground_truth/odom", "/joint_states")
+
+
 def bench_sim_node(seconds: float = 20.0) -> None:
     """The simulator node at real_time_factor 0, everything published, measured on /clock
-    (each world in a process of its own: a rospy node belongs to one master)."""
+    (each world in a process of its own: a rospy node belongs to one master); then with
+    a subscriber on every topic, so that every message is also serialised and sent."""
     print("simulator node through ROS (roslaunch sim.launch real_time_factor:=0; /clock, /odom, tf, /joint_states, "
           "/laser all published), sim seconds per wall second over {:.0f} s:".format(seconds))
-    for name in ("obstacles", "willow_garage"):
+    for name, listen in (("obstacles", False), ("willow_garage", False), ("willow_garage", True)):
         output = subprocess.run([sys.executable, "-m", "ndt2d_mapping.commands.benchmark", "--child-sim-node", name,
-                                 "--seconds", str(seconds)], stdout=subprocess.PIPE, universal_newlines=True,
-                                timeout=seconds + 120).stdout
+                                 "--seconds", str(seconds)] + (["--listen-all"] if listen else []),
+                                stdout=subprocess.PIPE, universal_newlines=True, timeout=seconds + 120).stdout
         rtf = float(json.loads(output.strip().splitlines()[-1])["rtf"])
-        report("sim_node_rtf/" + name, rtf, "{:<14} {:5.1f}x real time".format(name, rtf))
+        key = "sim_node_rtf/" + name + ("/every_topic_subscribed" if listen else "")
+        report(key, rtf, "{:<14} {:5.1f}x real time{}".format(
+            name, rtf, " (a subscriber on /clock and {} as well)".format(", ".join(SUBSCRIBED)) if listen else ""))
 
 
-def _sim_node_child(name: str, seconds: float) -> None:
+def _sim_node_child(name: str, seconds: float, listen_all: bool = False) -> None:
     import rospy
     from rosgraph_msgs.msg import Clock
 
@@ -132,6 +138,9 @@ def _sim_node_child(name: str, seconds: float) -> None:
         stamps: List[float] = []
         _init_node("benchmark")
         rospy.Subscriber("/clock", Clock, lambda m: stamps.append(m.clock.to_sec()), queue_size=1000)
+        if listen_all:   # raw bytes (AnyMsg): the messages are sent, and not decoded here
+            for topic in SUBSCRIBED:
+                rospy.Subscriber(topic, rospy.AnyMsg, lambda _m: None, queue_size=10)
         deadline = time.time() + 60
         while not stamps and time.time() < deadline:
             time.sleep(0.05)
@@ -360,9 +369,10 @@ def main(argv=None) -> int:
     p.add_argument("--json", help="write the figures to this JSON file")
     p.add_argument("--child-sim-node", help=argparse.SUPPRESS)
     p.add_argument("--seconds", type=float, default=20.0, help=argparse.SUPPRESS)
+    p.add_argument("--listen-all", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child_sim_node:
-        _sim_node_child(args.child_sim_node, args.seconds)
+        _sim_node_child(args.child_sim_node, args.seconds, args.listen_all)
         return 0
     print("machine: {} cores, Python {}".format(os.cpu_count(), sys.version.split()[0]))
     if "sim" in args.only:

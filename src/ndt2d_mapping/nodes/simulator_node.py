@@ -4,8 +4,10 @@ Subscribes ``/cmd_vel`` (geometry_msgs/Twist).  Publishes, all messages of one p
 tick with one stamp: ``/clock``, ``/odom`` (nav_msgs/Odometry) with tf
 ``odom → base_footprint``, ``/joint_states`` (the wheels, at ``~joint_states_rate``, 20 Hz), ``/laser``
 (sensor_msgs/LaserScan; stamp = first ray) and ``/ground_truth/odom`` (the true 3D pose of
-``base_footprint`` in the ``world`` frame, pitch and roll included).  Services ``~pause_physics``, ``~unpause_physics`` and ``~reset``
-(std_srvs/Empty).  Parameters: ``config/simulator.yaml`` (every key commented there).
+``base_footprint`` in the ``world`` frame, pitch and roll included).  Services
+``~pause_physics``, ``~unpause_physics`` and ``~reset`` (std_srvs/Empty).  Parameters:
+``config/simulator.yaml`` (every key commented there).  The publishers write to their
+subscribers directly (see :func:`_direct_publisher`).
 """
 from __future__ import annotations
 
@@ -170,7 +172,8 @@ class SimulatorNode:
                     if time.monotonic() - warned_timeout > 5.0:
                         warned_timeout = time.monotonic()
                         rospy.logwarn("no /cmd_vel for {} s of sim time: the robot stops (drive/cmd_timeout; {} "
-                                      "time(s) since the start or reset)".format(sim.config.drive.cmd_timeout, timeouts))
+                                      "time(s) since the start or reset)".format(sim.config.drive.cmd_timeout,
+                                                                                 timeouts))
             if out.scan is not None:
                 self.laser_pub.publish(conversions.laser_scan_msg(out.scan, self.laser_frame))
             if rtf > 0 and out.clock:
@@ -186,7 +189,7 @@ def _direct_publisher(topic: str, data_class) -> rospy.Publisher:
     (rospy's ``queue_size=None``).  rospy's queued publishers hand every message to a
     sender thread per subscriber and yield the GIL after each one: at 30x real time,
     thousands of thread switches a second, which cost the node as much as its physics.
-    Writing directly is half the cost and delivers at once; a subscriber that reads too
+    Writing directly costs less than half as much and delivers at once; a subscriber that reads too
     slowly now slows the simulation (as a lockstep would) instead of losing messages, and
     one that stops reading is disconnected after SEND_TIMEOUT (see
     :func:`configure_connections`)."""

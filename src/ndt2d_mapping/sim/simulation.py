@@ -12,13 +12,14 @@ import contextlib
 import math
 import os
 import tempfile
-from operator import itemgetter
 from dataclasses import dataclass
+from operator import itemgetter
 from typing import List, Optional, Tuple
 
 import numpy as np
 
 from ..errors import ConfigError
+from ..se2 import quaternion_to_yaw
 from .config import SimulatorConfig
 from .gui import GuiView
 from .robot_description import DriveGeometry, read_drive_geometry, with_root_inertia
@@ -104,8 +105,7 @@ class GroundTruth:
     @property
     def pose(self) -> Tuple[float, float, float]:
         """The planar part (x, y, yaw): yaw is the rotation about z, whatever the tilt."""
-        x, y, z, w = self.orientation
-        return self.position[0], self.position[1], math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        return self.position[0], self.position[1], quaternion_to_yaw(*self.orientation)
 
 
 @dataclass
@@ -565,7 +565,7 @@ class Simulation(PyBulletClient):
         again = np.flatnonzero(~np.isfinite(distance) & (limit < laser.range_max))
         if len(again):
             # From just before the first stage's end, so that a surface right there is hit.
-            near = limit[again] - RAY_STAGE_OVERLAP
+            near = np.maximum(limit[again] - RAY_STAGE_OVERLAP, laser.range_min)
             distance[again] = self._ray_batch(origins[again], dirs[again], near, laser.range_max)
         self._previous_ranges = (distance, first_yaw)
         hit = np.isfinite(distance)
@@ -632,8 +632,7 @@ class Simulation(PyBulletClient):
         now = self._footprint_transform()
         out.scan = self._laser_step(now)
         if self.view is not None:
-            (qx, qy, qz, qw) = now[1]
-            self.view.update((now[0][0], now[0][1], math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))))
+            self.view.update((now[0][0], now[0][1], quaternion_to_yaw(*now[1])))
             if out.scan is not None:
                 self.view.show_scan(out.scan)
         if odom_due:
