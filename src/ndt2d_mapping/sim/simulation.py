@@ -12,14 +12,16 @@ import contextlib
 import math
 import os
 import tempfile
-from operator import itemgetter
 from dataclasses import dataclass
+from operator import itemgetter
 from typing import List, Optional, Tuple
 
 import numpy as np
 
 from ..errors import ConfigError
+from ..se2 import quaternion_to_yaw
 from .config import SimulatorConfig
+from .gui import GuiView
 from .robot_description import DriveGeometry, read_drive_geometry, with_root_inertia
 from .static_geometry import tile_meshes
 from .world import PLANE, World
@@ -103,8 +105,7 @@ class GroundTruth:
     @property
     def pose(self) -> Tuple[float, float, float]:
         """The planar part (x, y, yaw): yaw is the rotation about z, whatever the tilt."""
-        x, y, z, w = self.orientation
-        return self.position[0], self.position[1], math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        return self.position[0], self.position[1], quaternion_to_yaw(*self.orientation)
 
 
 @dataclass
@@ -194,6 +195,11 @@ class Simulation(PyBulletClient):
         p.setPhysicsEngineParameter(numSolverIterations=20, physicsClientId=self._client)
         self._world_bodies = self._load_world()
         self._robot = self._load_robot(urdf_xml)
+        self.view: Optional[GuiView] = None
+        if config.gui:
+            footprint = world.footprint(self.geometry.laser_offset[2])
+            self.view = GuiView(p, self._client, config.gui_view, footprint.bounds(), self.geometry.laser_offset[2],
+                                self._world_top)
         self._step_index = 0
         self._laser_dirs = None
         self._init_laser()
@@ -213,7 +219,9 @@ class Simulation(PyBulletClient):
                 pos = prim.pose[:3, 3].tolist()
                 bodies.append(p.createMultiBody(0, shape, basePosition=pos, physicsClientId=cid))
         static = [prim for prim in self.world.primitives if prim.static and prim.kind != PLANE]
+        self._world_top = 0.0          # m, the highest point of the static geometry
         for vertices, faces in tile_meshes(static):
+            self._world_top = max(self._world_top, float(vertices[:, 2].max()))
             shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices.tolist(),
                                            indices=faces.reshape(-1).tolist(),
                                            flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid)
@@ -563,7 +571,7 @@ class Simulation(PyBulletClient):
         again = np.flatnonzero(~np.isfinite(distance) & (limit < laser.range_max))
         if len(again):
             # From just before the first stage's end, so that a surface right there is hit.
-            near = limit[again] - RAY_STAGE_OVERLAP
+            near = np.maximum(limit[again] - RAY_STAGE_OVERLAP, laser.range_min)
             distance[again] = self._ray_batch(origins[again], dirs[again], near, laser.range_max)
         self._previous_ranges = (distance, first_yaw)
         hit = np.isfinite(distance)
@@ -627,7 +635,12 @@ class Simulation(PyBulletClient):
         self._p.stepSimulation(physicsClientId=self._client)
         self._step_index = step
         out = StepOutput(self.time)
-        out.scan = self._laser_step(self._footprint_transform())
+        now = self._footprint_transform()
+        out.scan = self._laser_step(now)
+        if self.view is not None:
+            self.view.update((now[0][0], now[0][1], quaternion_to_yaw(*now[1])))
+            if out.scan is not None:
+                self.view.show_scan(out.scan)
         if odom_due:
             out.odometry = self._update_odometry()
         out.clock = self._due(self._clock_period, step) or out.odometry is not None or out.scan is not None
