@@ -47,6 +47,8 @@
     <param name="output" value="$(arg truth_file)"/>
   </node>
   <node pkg="ndt2d_mapping" type="drive_route" name="drive_route" output="screen" required="true">
+    <!-- start once the mapper has taken its first scan: the map begins where the robot stands -->
+    <param name="wait_for" value="/data_handle/pose"/>
     <param name="route" value="$(arg world)"/>
     <param name="stop_and_scan" value="$(arg stop_and_scan)"/>
   </node>

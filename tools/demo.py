@@ -28,6 +28,7 @@ def main() -> int:
                         "thesis's Gazebo")
     p.add_argument("--odometry-noise", choices=("ideal", "low", "realistic", "bad"), default="realistic",
                    help="the wheel odometry's error (README, 'Odometry levels'; default: %(default)s)")
+    p.add_argument("--real-time-factor", type=float, help="the simulator's speed (default: demo.launch's)")
     p.add_argument("--timeout", type=float, default=1200.0, help="seconds before giving up (default: %(default)s)")
     p.add_argument("--verbose", action="store_true", help="show all of roslaunch's output")
     args = p.parse_args()
@@ -41,6 +42,8 @@ def main() -> int:
     command = ["roslaunch", "ndt2d_mapping", "demo.launch", "world:=" + args.world, "preset:=" + args.preset,
                "odometry_source:=" + args.odometry, "odometry_noise:=" + args.odometry_noise,
                "save_path:=" + target, "trajectory_file:=" + estimate, "truth_file:=" + truth]
+    if args.real_time_factor is not None:
+        command.append("real_time_factor:={:g}".format(args.real_time_factor))
     print("$ " + " ".join(command), flush=True)
     started = time.monotonic()
     before = os.stat(target).st_mtime if os.path.exists(target) else None
@@ -95,11 +98,20 @@ def main() -> int:
                                          slam["failed_matches"], slam["degenerate"], slam["loops_closed"],
                                          slam["loops_removed"]))
     if os.path.exists(estimate) and os.path.exists(truth):
-        from ndt2d_mapping.trajectory import evaluate, read_tum
+        from ndt2d_mapping.poses import PoseHistory
+        from ndt2d_mapping.trajectory import Trajectory, evaluate, read_tum
 
         # The map frame starts at the odometry's, which starts at the spawn pose in the world:
-        # the trajectory is compared as it is, without alignment.
-        result = evaluate(read_tum(truth), read_tum(estimate), max_diff=0.05, align=False)
+        # the trajectory is compared as it is, without alignment, with the truth (50 Hz)
+        # interpolated at each scan's stamp.
+        reference, mapped = read_tum(truth), read_tum(estimate)
+        history = PoseHistory(max_age=1e12, capacity=len(reference.stamps) + 1)
+        for stamp, pose in zip(reference.stamps, reference.poses):
+            history.append(stamp, pose)
+        inside = (mapped.stamps >= reference.stamps[0]) & (mapped.stamps <= reference.stamps[-1])
+        interpolated = Trajectory(mapped.stamps[inside], history.interpolate(mapped.stamps[inside]), truth)
+        result = evaluate(interpolated, Trajectory(mapped.stamps[inside], mapped.poses[inside], estimate),
+                          align=False)
         every = result.relations[-1]
         print("  trajectory against the simulator's truth ({} poses): ATE {:.3f} m (max {:.3f} m), relation error "
               "{:.3f} m / {:.2f} deg".format(result.association.matched, result.absolute.rmse, result.absolute.max,

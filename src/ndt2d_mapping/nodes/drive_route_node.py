@@ -10,7 +10,9 @@ so the driver keeps up with a simulation many times faster than real time.
 Parameters: ``~route`` (a name in config/routes or a YAML path), ``~linear_speed``,
 ``~angular_speed``, ``~goal_tolerance``, ``~heading_tolerance``, ``~stop_and_scan``,
 ``~stop_duration``, ``~scan_spacing`` (see ``ndt2d_mapping.route.RouteConfig``),
-``~rate`` (20 Hz), ``~start_delay`` (s of sim time before moving, 1.0), ``~exit_when_done``
+``~rate`` (20 Hz), ``~start_delay`` (s of sim time before moving, 1.0), ``~wait_for`` (a topic
+whose first message must come before the robot moves, e.g. ``/data_handle/pose``; empty:
+none), ``~exit_when_done``
 (true: exit 0 when the last waypoint is reached, so a launch file can end with it;
 false: stay, e.g. for tests).  Latched ``~finished`` (std_msgs/Bool) turns true at the
 end; the log then says how late the commands were (sim time from the pose to the
@@ -60,6 +62,15 @@ def main():
     lock = threading.Lock()
     received = threading.Event()
     lateness = []       # s of sim time from a pose's stamp to its command
+    # ~wait_for: a topic whose first message means "go" (e.g. the mapper's ~pose, so that
+    # the map starts where the robot stands still: a map frame that starts at the odometry
+    # frame before the robot has moved is the world's).
+    wait_for = str(rospy.get_param("~wait_for", ""))
+    ready = threading.Event()
+    if wait_for:
+        waiter = rospy.Subscriber(wait_for, rospy.AnyMsg, lambda _msg: ready.set(), queue_size=1)
+    else:
+        ready.set()
 
     def on_pose(msg):
         try:
@@ -68,6 +79,8 @@ def main():
             rospy.logwarn_throttle(5.0, "ignoring a pose message: {}".format(rejected))
             return
         received.set()
+        if not ready.is_set():
+            return
         with lock:
             command = control.on_pose(stamp, pose)
         if command is None:
@@ -90,6 +103,10 @@ def main():
         rospy.logwarn("no pose on {} within 2 s of sim time: following /odom instead".format(pose_topic))
         subscriber.unregister()
         rospy.Subscriber("odom", OdometryMsg, on_pose, queue_size=1, tcp_nodelay=True)
+    if wait_for:
+        while not rospy.is_shutdown() and not ready.is_set():
+            time.sleep(0.01)
+        waiter.unregister()
     rospy.loginfo("driving route {!r} ({} waypoints, {:.1f} m{})".format(
         route_name, len(waypoints), route_length(waypoints),
         ", stop and scan every {} m for {} s".format(config.scan_spacing, config.stop_duration)
