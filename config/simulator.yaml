@@ -28,13 +28,23 @@ ideal_odometry: false
 # below) | world: report the true pose, as Gazebo's diff drive plugin with
 # odometrySource world (what the thesis's maps were built with).
 odometry_source: encoders
+# A named level of odometry error: ideal | low | realistic | bad (README, "Odometry
+# levels"; sim.launch sets it from its odometry_noise argument, default realistic), or
+# empty to use the odometry_noise values below (default empty).
+odometry_level: ""
 odometry_noise:
   # Random error of each wheel's travel, m per sqrt(m) travelled (default 0.002):
   # after s metres its standard deviation is wheel_slip_stddev * sqrt(s).
   wheel_slip_stddev: 0.002
   # Systematic heading error per metre travelled, rad/m; positive turns the estimate
-  # counter-clockwise, as unequal wheel diameters would (default 0.0005).
+  # counter-clockwise (default 0.0005).
   yaw_drift: 0.0005
+  # The wheel radius the odometry assumes relative to the true one, minus 1 (both
+  # wheels): +0.015 reports 1.5 % more distance and turn than driven (default 0).
+  scale_error: 0.0
+  # The right wheel's assumed radius relative to the left's, minus 1: a systematic turn
+  # of radius_mismatch / wheel separation rad per metre (0.005: 0.84 deg/m) (default 0).
+  radius_mismatch: 0.0
 
 # ---------------------------------------------------------------- laser (/laser)
 laser:

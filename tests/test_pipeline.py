@@ -135,3 +135,25 @@ def test_node_parameters_are_checked():
     with pytest.raises(ConfigError, match="publish_map_to_odom"):
         ScanPipeline(MappingSession(load_preset("default"), "map"), PipelineConfig(publish_map_to_odom=False),
                      lambda *a: (0, 0, 0, 0))
+
+
+def test_a_missing_base_frame_costs_one_lookup_not_one_per_scan(drive):
+    """The laser's mounting (base frame -> laser) missing from tf: the outputs fall back to
+    the laser's pose, and the lookup (a tf wait in the node) is not repeated every scan."""
+    stamps, truth, odometry = drive
+    tf = FakeTf(stamps, odometry)
+    calls = []
+
+    def lookup(fixed, frame, t):
+        calls.append((fixed, frame))
+        if fixed == "base_footprint":
+            raise PoseOutOfRange("tf knows no frame base_footprint")
+        return tf(fixed, frame, t)
+
+    pipeline = ScanPipeline(MappingSession(load_preset("default"), "map"), PipelineConfig(), lookup)
+    for outcome in run(pipeline, stamps[:20], truth[:20], np.random.default_rng(3)):
+        assert outcome.reason is None
+        np.testing.assert_allclose(pipeline.robot_pose(), pipeline.pose)    # the laser's own pose
+    assert calls.count(("base_footprint", "laser")) == 1
+    assert "base_footprint" in pipeline.mounting_problem
+    assert pipeline.robot_trajectory()[1].shape == (20, 3)

@@ -3,8 +3,8 @@
 # back end, a motion-capture system.  This was the package's default before SLAM; every
 # key may be overridden by a parameter of the data_handle node (same name).
 #
-# What it changes from the thesis, and why (see ../../../shared/reference/thesis-summary.md, "Known
-# weaknesses worth fixing"):
+# What it changes from the thesis, and why (the thesis summary's "Known weaknesses
+# worth fixing"):
 # - pose per ray from tf at the ray's own time, so scans taken while driving and
 #   turning land where they were taken (the thesis's doubled walls came from using the
 #   latest odometry for a whole 0.1 s sweep);

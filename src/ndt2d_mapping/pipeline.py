@@ -39,6 +39,7 @@ MODES = (MAPPING, LOCALIZATION)
 TILTED = "tilted"
 NOT_LOCALIZED = "not_localized"
 
+OFFSET_RETRY = 5.0      # s before a failed lookup of the laser's mounting is tried again
 
 
 @dataclass(frozen=True)
@@ -217,6 +218,7 @@ class ScanPipeline:
         self.graph_version = -1
         self._grid_version = None
         self._static_offsets: Dict[Tuple[str, str], Tuple[float, float, float]] = {}
+        self._offset_failures: Dict[Tuple[str, str], Tuple[float, str]] = {}
         self.skipped: Dict[str, int] = {}
         self.localized = 0
         self.last_processing = 0.0
@@ -229,11 +231,22 @@ class ScanPipeline:
 
     # ------------------------------------------------------------------ poses
     def laser_offset(self, scan_frame: str) -> Tuple[float, float, float]:
-        """The laser's fixed pose in the base frame (looked up once, at any time)."""
+        """The laser's fixed pose in the base frame (looked up once, at any time).  A failed
+        lookup is not tried again for ``OFFSET_RETRY`` seconds: callers fall back to the
+        laser's own pose, and a missing base frame must not slow every scan by tf's wait."""
         key = (scan_frame, self.config.base_frame)
         if key not in self._static_offsets:
-            x, y, yaw, _ = self.lookup(self.config.base_frame, scan_frame, 0.0)
+            failed = self._offset_failures.get(key)
+            if failed is not None and time.monotonic() - failed[0] < OFFSET_RETRY:
+                raise PoseOutOfRange(failed[1])
+            try:
+                x, y, yaw, _ = self.lookup(self.config.base_frame, scan_frame, 0.0)
+            except (LookupError, PoseOutOfRange) as error:
+                self._offset_failures[key] = (time.monotonic(), "no transform from {} to the base frame {}: {}".format(
+                    scan_frame, self.config.base_frame, error))
+                raise PoseOutOfRange(self._offset_failures[key][1]) from None
             self._static_offsets[key] = (x, y, yaw)
+            self._offset_failures.pop(key, None)
         return self._static_offsets[key]
 
     def scan_poses(self, scan: ScanData) -> Tuple[np.ndarray, float]:
@@ -356,6 +369,15 @@ class ScanPipeline:
                 xy = math.sqrt(max(covariance[0, 0], covariance[1, 1])) if valid else 0.5
                 yaw = math.sqrt(covariance[2, 2]) if valid else math.radians(15.0)
                 self.session.mapper.estimator.relocalize(laser, xy, yaw)
+
+    @property
+    def mounting_problem(self) -> Optional[str]:
+        """Why the laser's pose in the base frame is unknown (the outputs then give the
+        laser's own pose), or None."""
+        if self.laser_frame is None or (self.laser_frame, self.config.base_frame) in self._static_offsets:
+            return None
+        failed = self._offset_failures.get((self.laser_frame, self.config.base_frame))
+        return failed[1] if failed else None
 
     # ------------------------------------------------------------------ for the publishers
     def robot_pose(self) -> Optional[np.ndarray]:

@@ -361,8 +361,9 @@ def bench_node(seconds: float = 20.0, rate: float = 40.0, beams: int = 2000) -> 
 
     from ..nodes.conversions import transform_msg
 
-    print("data_handle node fed {:.0f} Hz, {:,}-ray scans for {:.0f} s (tf odom -> laser moving at 0.5 m/s, "
-          "0.5 rad/s; per-ray poses):".format(rate, beams, seconds))
+    print("data_handle node fed {:.0f} Hz, {:,}-ray scans for {:.0f} s (tf odom -> laser on a 1 m circle at 0.5 m/s, "
+          "0.5 rad/s in a 12 x 8 m room, each ray cast from its own time's pose; the default preset, SLAM):".format(
+              rate, beams, seconds))
     with roslaunch("ndt2d_mapping", "mapping.launch", "show_window:=false", "use_sim_time:=false",
                    "save_path:=/tmp/ndt2d_benchmark_node.yaml"):
         _init_node("benchmark")
@@ -373,15 +374,28 @@ def bench_node(seconds: float = 20.0, rate: float = 40.0, beams: int = 2000) -> 
         while laser.get_num_connections() == 0 and time.time() < deadline:
             time.sleep(0.05)
         angles = -math.pi + 2 * math.pi * np.arange(beams) / beams
-        ranges = (4.0 + np.cos(3 * angles)).astype(np.float32).tolist()
         period = 1.0 / rate
+
+        def pose_at(t):          # a 1 m circle at 0.5 rad/s: 0.5 m/s
+            t = np.asarray(t, dtype=float)
+            return np.stack([np.cos(0.5 * t), np.sin(0.5 * t), 0.5 * t + math.pi / 2], axis=-1)
+
+        def room_ranges(t0):     # the room's walls, each ray from the laser pose at its own time
+            poses = pose_at(t0 + period * np.arange(beams) / beams)
+            heading = poses[:, 2] + angles
+            d = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+            with np.errstate(divide="ignore"):
+                tx = np.where(d[:, 0] > 0, 6.0 - poses[:, 0], -6.0 - poses[:, 0]) / d[:, 0]
+                ty = np.where(d[:, 1] > 0, 4.0 - poses[:, 1], -4.0 - poses[:, 1]) / d[:, 1]
+            return np.minimum(np.abs(tx), np.abs(ty)).astype(np.float32).tolist()
+
         sent = 0
         started = time.time()
         next_time = started
         while time.time() - started < seconds:
             now = time.time()
             t = now - started
-            broadcaster.sendTransform(transform_msg(now, "odom", "laser", (0.5 * t, 0.0, 0.5 * t)))
+            broadcaster.sendTransform(transform_msg(now, "odom", "laser", tuple(pose_at(t))))
             stamp = now - period   # the sweep just ended
             msg = LaserScan()
             msg.header.stamp = rospy.Time.from_sec(stamp)
@@ -390,17 +404,21 @@ def bench_node(seconds: float = 20.0, rate: float = 40.0, beams: int = 2000) -> 
             msg.angle_max = msg.angle_min + msg.angle_increment * (beams - 1)
             msg.time_increment, msg.scan_time = period / beams, period
             msg.range_min, msg.range_max = 0.1, 30.0
-            msg.ranges = ranges
+            msg.ranges = room_ranges(t - period)
             laser.publish(msg)
             sent += 1
             next_time += period
             time.sleep(max(0.0, next_time - time.time()))
         time.sleep(3.0)
     used = int(diagnostics.get("scans_used", 0))
-    report("node/sent", sent, "scans sent {}, used {}, skipped {}; queue length max {} (at the end {}); mean "
-           "processing {} ms per scan".format(sent, used, {k: v for k, v in diagnostics.items() if k.startswith("scans_skipped")},
-                                              diagnostics.get("max_queue_length"), diagnostics.get("queue_length"),
-                                              diagnostics.get("mean_processing_ms")))
+    skipped = {k: v for k, v in diagnostics.items() if k.startswith("scans_skipped")}
+    report("node/sent", sent, "scans sent {}, used {}, skipped {}, dropped from the full queue {}; queue length max "
+           "{} (at the end {}); mean processing {} ms per scan; SLAM: {} matched, {} carried by odometry, {} failed "
+           "matches; the node's CPU {}% of one core".format(
+               sent, used, skipped, diagnostics.get("scans_dropped"), diagnostics.get("max_queue_length"),
+               diagnostics.get("queue_length"), diagnostics.get("mean_processing_ms"),
+               diagnostics.get("slam/matched"), diagnostics.get("slam/predicted"),
+               diagnostics.get("slam/failed_matches"), diagnostics.get("cpu_percent")))
     RESULTS["node/used"] = used
     RESULTS["node/max_queue"] = diagnostics.get("max_queue_length")
 

@@ -282,7 +282,8 @@ def write_document(args, rows, table, notes) -> None:
         "",
         "Note on corner cells: a cell holding two surfaces (a corner, both faces of a thin wall) has its exact mean "
         "between them, off both; the `thesis` and `window` modes keep only the latest batch of points, which often "
-        "comes from one face. This, not misplaced points, is what lowers the default's share within 5 cm.",
+        "comes from one face. This, not misplaced points, is what lowers the share within 5 cm of `known_poses` "
+        "and `default`.",
         "",
     ]
     for world, image in images:

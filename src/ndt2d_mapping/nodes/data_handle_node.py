@@ -172,8 +172,9 @@ class Robot:
     # ------------------------------------------------------------------ tf for the pipeline
     def _lookup(self, fixed: str, frame: str, seconds: float):
         """(x, y, yaw, tilt) of ``frame`` in ``fixed`` at ``seconds`` (0: the latest)."""
-        if not self.tf_buffer._frameExists(frame):   # no wait for a frame tf never heard of
-            raise PoseOutOfRange("tf knows no frame {}".format(printable(frame, 60)))
+        for name in (frame, fixed):                 # no wait for a frame tf never heard of
+            if not self.tf_buffer._frameExists(name):
+                raise PoseOutOfRange("tf knows no frame {}".format(printable(name, 60)))
         timeout = rospy.Duration(self.params.transform_timeout if seconds else 1.0)
         if seconds:
             # No transform can come for a time long gone from tf's cache, or far ahead of the clock.
@@ -259,6 +260,10 @@ class Robot:
         pose = self.pipeline.robot_pose()
         if pose is None:
             return
+        problem = self.pipeline.mounting_problem
+        if problem:
+            rospy.logwarn_throttle(30.0, "{}; ~pose, ~trajectory and ~initialpose use the laser's pose (set "
+                                         "~base_frame)".format(printable(problem, 200)))
         msg = conversions.pose_with_covariance_msg(stamp, self.params.map_frame, pose, self.pipeline.pose_covariance)
         self.pose_pub.publish(msg)
 

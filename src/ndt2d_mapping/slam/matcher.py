@@ -5,7 +5,7 @@ What it does, and why:
 
 * **coarse to fine** over the local map's NDT at several cell sizes (default 1.0 then
   0.5 m), each with four grids offset by half a cell, the coarse levels blurred (σ at
-  least a quarter of the cell): a wide basin at the coarse level, precision at the fine
+  least a tenth of the cell): a wide basin at the coarse level, precision at the fine
   one;
 * the **bounded per-point score** (a Gaussian plus a uniform outlier term), so points
   far from every cell (people, glass, floor hits) cannot drag the match;
