@@ -121,3 +121,65 @@ def test_damaged_keyframes_are_refused_with_a_message(tmp_path, route, damage, m
     path.write_text(damage(path.read_text()))
     with pytest.raises(MapFileError, match=message):
         load_map(str(path))
+
+
+def test_base64_keyframe_lines_have_their_own_size_budget(tmp_path, route, monkeypatch):
+    """A map file's tables are limited (rows of numbers cost ~30 bytes of memory per byte
+    to parse); its base64 keyframe points have a separate budget, so a long SLAM session
+    can still be saved and loaded back.  Limits shrunk here to a few KB."""
+    from ndt2d_mapping import mapfile, validation
+
+    truth, odometry = route
+    session = slam_session(truth, odometry)
+    path = str(tmp_path / "slam.yaml")
+    session.save(path, png=False, occupancy=False)
+    data = open(path, "rb").read()
+    blobs = sum(len(line) + 1 for line in data.split(b"\n") if re.fullmatch(rb"- '[A-Za-z0-9+/]{64,}={0,2}'", line))
+    assert blobs > len(data) / 2                    # most of the file is keyframe points
+    tables = len(data) - blobs
+    monkeypatch.setattr(mapfile, "MAX_MAP_FILE_BYTES", tables + 100)
+    monkeypatch.setattr(mapfile, "MAX_MAP_BLOB_BYTES", blobs)
+    assert len(load_map(path).slam_state["poses"]) == len(session.mapper.estimator.keyframes)
+    # Bytes that are not base64 lines count against the tables' limit, whatever room is
+    # left in the other.
+    monkeypatch.setattr(mapfile, "MAX_MAP_BLOB_BYTES", 2 * blobs)
+    padded = tmp_path / "padded.yaml"
+    padded.write_bytes(data + b"# " + b"0, " * (blobs // 6) + b"\n")
+    with pytest.raises(MapFileError, match="besides its base64 lines is larger than the limit"):
+        load_map(str(padded))
+    # And the base64 lines have a limit of their own.
+    monkeypatch.setattr(mapfile, "MAX_MAP_BLOB_BYTES", blobs // 2)
+    with pytest.raises(MapFileError, match="larger than the limit"):
+        load_map(path)
+    assert validation.MAX_KEYFRAME_BYTES * 4 // 3 < validation.MAX_MAP_BLOB_BYTES
+
+
+def test_the_slam_mapper_stops_growing_at_what_a_file_holds(route):
+    """Beyond the keyframe budget scans are skipped as map_full (never a map too large
+    to save)."""
+    truth, odometry = route
+    session = MappingSession(load_preset("default"), "map")
+    mapper = session.mapper
+    mapper.max_keyframe_bytes = 30_000
+    reasons = [mapper.integrate(scan, odom) for scan, odom in zip(scans_of(furnished_room(), truth), odometry)]
+    assert "map_full" in reasons
+    full = reasons.index("map_full")
+    assert all(r == "map_full" for r in reasons[full:])
+    assert mapper.estimator.keyframes.nbytes >= 30_000 > mapper.estimator.keyframes.nbytes - 8_056
+    assert mapper.stats.scans_skipped.get("map_full") == len(reasons) - full
+
+
+def test_a_long_path_is_thinned_in_the_file(tmp_path, monkeypatch):
+    from ndt2d_mapping import mapfile
+    from ndt2d_mapping.ndt import NDTGrid
+
+    config = load_preset("known_poses")
+    grid = NDTGrid(config.ndt)
+    grid.add_points(np.random.default_rng(0).uniform(0, 5, (500, 2)))
+    monkeypatch.setattr(mapfile, "MAX_FILE_TRAJECTORY_ROWS", 1000)
+    path = np.column_stack([np.linspace(0, 100, 4321), np.zeros(4321), np.zeros(4321)])
+    mapfile.save_map(str(tmp_path / "m.yaml"), grid, config, trajectory=path)
+    kept = load_map(str(tmp_path / "m.yaml")).trajectory
+    assert 800 <= len(kept) <= 1000 and (np.diff(kept[:, 0]) > 0).all()
+    np.testing.assert_allclose(kept[[0, -1]], path[[0, -1]])
+    assert np.diff(kept[:, 0]).max() < 0.2                     # evenly thinned: ~5 rows in 1

@@ -61,7 +61,8 @@ from . import se2
 from .mapping import MappingConfig, config_as_dict, mapping_config_from_dict
 from .ndt import NDTGrid
 from .safe_write import AUTO, checked_path, checked_write, write_checked
-from .validation import MAX_CELLS, MAX_FRAME_ID_LENGTH, MAX_MAP_FILE_BYTES, safe_yaml_load, shorten
+from .validation import (MAX_CELLS, MAX_FILE_TRAJECTORY_ROWS, MAX_FRAME_ID_LENGTH, MAX_KEYFRAMES, MAX_MAP_BLOB_BYTES,
+                         MAX_MAP_FILE_BYTES, safe_yaml_load, shorten)
 
 FORMAT = "ndt2d_map"
 VERSION = 2              # 2: maps built with SLAM also hold their keyframes and pose graph
@@ -76,7 +77,6 @@ PENDING_COLUMNS = ["ix", "iy", "x", "y"]
 TRAJECTORY_COLUMNS = ["x", "y", "yaw"]
 KEYFRAME_COLUMNS = ["stamp", "x", "y", "yaw", "odom_known", "odom_x", "odom_y", "odom_yaw", "travel", "points"]
 EDGE_COLUMNS = ["i", "j", "x", "y", "yaw", "cov_xx", "cov_xy", "cov_x_yaw", "cov_yy", "cov_y_yaw", "cov_yaw_yaw", "loop"]
-MAX_KEYFRAMES = 200_000          # keyframes of one map file (each at most MAX_KEYFRAME_POINTS points)
 MAX_KEYFRAME_POINTS = 100_000
 
 
@@ -192,6 +192,9 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
     if trajectory is not None and len(trajectory):
         trajectory = np.asarray(trajectory, dtype=float).reshape(-1, 3)
         trajectory = trajectory[np.isfinite(trajectory).all(axis=1)]
+        if len(trajectory) > MAX_FILE_TRAJECTORY_ROWS:       # the file keeps a thinned path (for scoring)
+            step = -(-len(trajectory) // (MAX_FILE_TRAJECTORY_ROWS - 1))
+            trajectory = trajectory[np.unique(np.r_[np.arange(0, len(trajectory), step), len(trajectory) - 1])]
     if trajectory is not None and len(trajectory):
         body += "trajectory_columns: {}\ntrajectory:\n".format(_flow(TRAJECTORY_COLUMNS)) + _rows(trajectory, 0)
         rows_written["trajectory"] = len(trajectory)
@@ -220,10 +223,9 @@ def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int]) -> str:
     text += "\n".join(lines) + ("\n" if lines else "")
     points = np.asarray(state["points"], dtype="<f4").reshape(-1, 2)
     ends = np.cumsum(counts)
-    text += "keyframe_points:\n"
-    for k in range(len(counts)):
-        blob = base64.b64encode(points[ends[k] - counts[k]:ends[k]].tobytes()).decode("ascii")
-        text += "- '{}'\n".format(blob)
+    text += "keyframe_points:\n" + "".join(
+        "- '{}'\n".format(base64.b64encode(points[ends[k] - counts[k]:ends[k]].tobytes()).decode("ascii"))
+        for k in range(len(counts)))
     edges = np.asarray(state["edges"], dtype=float).reshape(-1, 11)
     loop = np.array([1.0 if kind == "loop" else 0.0 for kind in state["edge_kinds"]]).reshape(-1, 1)
     text += "edge_columns: {}\nedges:\n".format(_flow(EDGE_COLUMNS)) + _rows(np.hstack([edges, loop]), 2)
@@ -358,7 +360,7 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     """Read and check a map file.  With ``expect``, the map must have been built with
     the same cell_size and cell_update (else it cannot be continued)."""
     try:
-        doc = safe_yaml_load(path, MAX_MAP_FILE_BYTES)
+        doc = safe_yaml_load(path, MAX_MAP_FILE_BYTES, max_blob_bytes=MAX_MAP_BLOB_BYTES)
     except FileNotFoundError:
         raise MapFileError("{}: no such map file".format(path)) from None
     except IsADirectoryError:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import numbers
 import os
+import re
 from typing import Any, Iterable, Optional, Sequence, Tuple
 
 from .errors import InputRejected, UntrustedFileError
@@ -30,9 +31,15 @@ MAX_LINE_BYTES = 4 << 20          # characters of one CARMEN log line (100,000 b
 MAX_MESSAGE_BYTES = 16 << 20      # bytes of one message read from a bag
 MAX_CHUNK_BYTES = 256 << 20       # bytes of one (decompressed) bag chunk
 MAX_POSE_SAMPLES = 2_000_000      # transforms / odometry messages kept from one bag
-MAX_MAP_FILE_BYTES = 64 << 20     # bytes of a map file (≈ 700,000 cells; the demo map: 200 KB)
+# A map file's limits, so that whatever the mapper holds can be saved and loaded back:
+MAX_MAP_FILE_BYTES = 64 << 20     # bytes of a map file's tables (rows of numbers: ≈ 30 bytes of memory
+                                  # per byte while parsing), base64 keyframe points not counted
+MAX_MAP_BLOB_BYTES = 192 << 20    # bytes of a map file's base64 keyframe points (cheap to parse)
 MAX_YAML_DEPTH = 16               # nesting of a map file (it needs 3)
-MAX_CELLS = 2_000_000             # cells of one map (≈ 160 MB; Willow Garage: 2,000)
+MAX_CELLS = 350_000               # cells of one map (≈ 125 bytes a row in the file: 44 MB; Willow Garage: 2,000)
+MAX_KEYFRAMES = 40_000            # keyframes of one SLAM map (20 km of path at 0.5 m; rows of ≈ 300 bytes)
+MAX_KEYFRAME_BYTES = 140 << 20    # their points (float32; base64 in the file: 4/3 of it, within MAX_MAP_BLOB_BYTES)
+MAX_FILE_TRAJECTORY_ROWS = 100_000   # rows of the path a map file keeps (thinned when longer; ≈ 35 bytes a row)
 MAX_PATH_POINTS = 1_000_000       # trajectory rows kept (then thinned to every other one)
 MAX_RASTER_PIXELS = 50_000_000    # pixels of the map_server export: ≤ 50 MB
 MAX_MAP_MESSAGE_PIXELS = 16_000_000   # pixels of /map (rospy turns them into a Python list)
@@ -241,17 +248,32 @@ def read_bounded_lines(stream, limit: int = MAX_LINE_BYTES) -> Iterable[str]:
         yield line
 
 
-def safe_yaml_load(path: str, max_bytes: int = MAX_MAP_FILE_BYTES, max_depth: int = MAX_YAML_DEPTH):
+# A block-sequence item that is one long base64 string (a map file's keyframe points).
+_BLOB_LINE = re.compile(rb"^- '?[A-Za-z0-9+/]{64,}={0,2}'?\r?$", re.MULTILINE)
+
+
+def safe_yaml_load(path: str, max_bytes: int = MAX_MAP_FILE_BYTES, max_depth: int = MAX_YAML_DEPTH,
+                   max_blob_bytes: int = 0):
     """Load a YAML document from ``path`` under limits, before anything is expanded:
     at most ``max_bytes`` bytes, ``max_depth`` levels of nesting, no aliases or anchors
     (so no alias bomb), only the standard scalar tags (no ``!!python/...``), one document.
+    Lines that are a single long base64 string (``- AAAA...``: one scalar each, cheap to
+    parse) may add up to ``max_blob_bytes`` more.
 
     Built from libyaml's event stream (libyaml's parser is not recursive; PyYAML's C
     composer is, and 50,000 nested brackets overflow its stack).  Raises
     :class:`UntrustedFileError` naming the line at fault."""
     import yaml
 
-    check_file_size(path, max_bytes, "the YAML file")
+    size = check_file_size(path, max_bytes + max_blob_bytes, "the YAML file")
+    if size > max_bytes:
+        with open(path, "rb") as stream:
+            data = stream.read()
+        blobs = sum(m.end() - m.start() for m in _BLOB_LINE.finditer(data))
+        del data
+        if size - blobs > max_bytes:
+            raise UntrustedFileError("{}: the YAML file of {:,} bytes besides its base64 lines is larger than the "
+                                     "limit of {:,} bytes".format(path, size - blobs, max_bytes))
     loader_class = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     resolver = yaml.resolver.Resolver()
     constructor = yaml.constructor.SafeConstructor()

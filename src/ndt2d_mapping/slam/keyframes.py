@@ -39,7 +39,8 @@ class KeyframeStore:
     def __init__(self, resolution: float = 0.05, max_points: int = 1000):
         self.resolution = resolution
         self.max_points = max_points
-        self.frames: List[Keyframe] = []
+        self.frames: List[Keyframe] = []     # append-only
+        self._nbytes, self._counted = 0, 0
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -68,7 +69,11 @@ class KeyframeStore:
 
     @property
     def nbytes(self) -> int:
-        return sum(f.nbytes for f in self.frames)
+        """Bytes of every keyframe (counted once each: the store only grows)."""
+        for frame in self.frames[self._counted:]:
+            self._nbytes += frame.nbytes
+        self._counted = len(self.frames)
+        return self._nbytes
 
     @property
     def travel(self) -> np.ndarray:

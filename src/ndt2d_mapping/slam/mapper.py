@@ -20,6 +20,7 @@ from .. import se2
 from ..mapping import MapperBase, MappingConfig
 from ..ndt import NDTGrid
 from ..scan import ScanData, deskewed_points
+from ..validation import MAX_CELLS, MAX_KEYFRAME_BYTES, MAX_KEYFRAMES
 from .estimator import FAILED, SlamEstimator
 
 
@@ -27,9 +28,12 @@ class SlamMapper(MapperBase):
     """Scans with odometry poses in, a corrected map and trajectory out."""
 
     rebuild_tolerance = (0.005, math.radians(0.1))   # m, rad: keyframe moves that rebuild the grid
-    # Keyframes kept at most (at keyframe_max_points points each: ≤ 8 KB): beyond, scans are
-    # skipped as map_full, so memory stays bounded (100,000 keyframes: 50 km at 0.5 m).
-    max_keyframes = 100_000
+    # Beyond these (what a map file holds: validation.py), scans are skipped as map_full, so
+    # memory stays bounded and the map can always be saved: 40,000 keyframes (20 km of path
+    # at 0.5 m), 140 MiB of keyframe points, 350,000 cells.
+    max_keyframes = MAX_KEYFRAMES
+    max_keyframe_bytes = MAX_KEYFRAME_BYTES
+    max_cells = MAX_CELLS
 
     def __init__(self, config: MappingConfig, estimator: Optional[SlamEstimator] = None):
         super().__init__(config)
@@ -46,7 +50,10 @@ class SlamMapper(MapperBase):
         or None without odometry (constant velocity).  Returns None when used, else the
         reason it was skipped."""
         started = time.perf_counter()
-        valid = self._intake(scan, poses, len(self.estimator.keyframes) >= self.max_keyframes)
+        keyframes = self.estimator.keyframes
+        full = len(keyframes) >= self.max_keyframes or keyframes.nbytes >= self.max_keyframe_bytes or \
+            len(self._grid) >= self.max_cells        # the grid as last built (reading it here would rebuild it)
+        valid = self._intake(scan, poses, full)
         if isinstance(valid, str):
             return valid
         odom = None
