@@ -19,6 +19,20 @@ INTERESTING = re.compile(r"driving route|simulating world|data_handle: (mapping|
                          r"\[data_handle\]|\[simulator\]|cmd_timeout|ERROR|FATAL|Traceback|error", re.IGNORECASE)
 
 
+def _import_pybullet_quietly() -> None:
+    """PyBullet prints its build time to the process's stdout when imported (the scoring
+    imports it): keep that line out of the summary."""
+    sys.stdout.flush()
+    saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        import pybullet  # noqa: F401
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--world", default="willow_garage")
@@ -70,6 +84,7 @@ def main() -> int:
               file=sys.stderr)
         return 1
     wall = time.monotonic() - started
+    _import_pybullet_quietly()
     from ndt2d_mapping.commands.evaluate_map import TRUTH_ROWS, evaluate_against_world, table
     from ndt2d_mapping.mapfile import load_map
 
