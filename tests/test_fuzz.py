@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 import os
-import string
 
 import numpy as np
 import pytest
@@ -28,7 +27,7 @@ from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
 from ndt2d_mapping.carmen import CarmenLog, CarmenOdom, CarmenScan, read_carmen
-from ndt2d_mapping.errors import LogFormatError, MapFileError, WriteRefused
+from ndt2d_mapping.errors import LogFormatError, MapFileError
 from ndt2d_mapping.mapfile import load_map
 from ndt2d_mapping.mapping import MappingConfig
 from ndt2d_mapping.nodes.bag_io import BagLog, bag_records

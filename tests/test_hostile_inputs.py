@@ -5,7 +5,6 @@ memory is measured with resource.getrusage in the child, under an address-space 
 so that a regression fails the test rather than the machine.  No ROS master needed."""
 from __future__ import annotations
 
-import gzip
 import hashlib
 import json
 import math
@@ -22,10 +21,9 @@ from geometry_msgs.msg import TransformStamped
 from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
-from ndt2d_mapping.errors import MapFileError, WriteRefused
+from ndt2d_mapping.errors import WriteRefused
 from ndt2d_mapping.mapfile import load_map, save_map
 from ndt2d_mapping.mapping import MappingConfig
-from ndt2d_mapping.ndt import NDTGrid
 from ndt2d_mapping.nodes.conversions import yaw_to_quaternion
 from ndt2d_mapping.session import MappingSession
 

@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from ndt2d_mapping.scan import (BAD_HEADER, LENGTH_MISMATCH, NO_VALID_RANGES, ZERO_INCREMENT, ScanData,
+from ndt2d_mapping.scan import (LENGTH_MISMATCH, NO_VALID_RANGES, ZERO_INCREMENT, ScanData,
                                 ScanRejected, beam_angles, beam_times, local_to_global, polar_to_local,
                                 scan_points, validate_scan)
+from ndt2d_mapping.validation import BAD_HEADER
 
 
 def make_scan(ranges, angle_min=0.0, angle_increment=math.radians(0.5), **kwargs) -> ScanData:

@@ -6,6 +6,7 @@ ROS (roslaunch demo.launch); then maps/<world>.yaml and .png and a short summary
                          [--odometry-noise ideal|low|realistic|bad]
 """
 import argparse
+import importlib
 import os
 import re
 import subprocess
@@ -26,7 +27,7 @@ def _import_pybullet_quietly() -> None:
     saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
     try:
         os.dup2(devnull, 1)
-        import pybullet  # noqa: F401
+        importlib.import_module("pybullet")
     finally:
         os.dup2(saved, 1)
         os.close(saved)

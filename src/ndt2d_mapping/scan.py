@@ -10,7 +10,7 @@ from typing import Tuple
 import numpy as np
 
 from .errors import InputRejected
-from .validation import BAD_HEADER, check_scan_header
+from .validation import check_scan_header
 
 # Reasons a scan is skipped, as counted in the statistics (and those of
 # ndt2d_mapping.validation: bad_header, bad_time, too_many_beams, bad_frame_id).

@@ -20,14 +20,16 @@ INITIAL_VIEW = 10.0  # m, side of the first view (thesis: 10 m × 10 m)
 def use_backend(show_window: bool) -> str:
     """Pick a matplotlib backend before pyplot is imported: an interactive one when a
     window is wanted and a display exists, else Agg.  Returns the backend's name."""
+    import importlib
     import os
+
     import matplotlib
 
     if show_window and os.environ.get("DISPLAY"):
         for name in ("TkAgg", "QtAgg", "GTK3Agg"):
             try:
                 matplotlib.use(name, force=True)
-                import matplotlib.pyplot as plt  # noqa: F401 - fails here if the backend cannot work
+                importlib.import_module("matplotlib.pyplot")   # fails here if the backend cannot work
                 return name
             except Exception:  # noqa: BLE001 - try the next backend
                 continue
