@@ -291,8 +291,6 @@ def save_trajectory_png(path: str, reference_xy, estimate_xy, errors, title: str
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
 
-    from .mapfile import atomic_write
-
     reference_xy = np.asarray(reference_xy, dtype=float).reshape(-1, 2)
     estimate_xy = np.asarray(estimate_xy, dtype=float).reshape(-1, 2)
     errors = np.asarray(errors, dtype=float).reshape(-1)
@@ -323,8 +321,17 @@ def save_trajectory_png(path: str, reference_xy, estimate_xy, errors, title: str
     ax_error.set_ylabel("translation error after alignment [m]")
     ax_error.set_ylim(0, top * 1.05)
     ax_error.grid(True, linewidth=0.3)
+    _save_figure(figure, path, title, 10)
+
+
+def _save_figure(figure, path: str, title: str, title_size: int) -> None:
+    """Title, lay out, write ``path`` atomically (checked as a PNG), close."""
+    import matplotlib.pyplot as plt
+
+    from .mapfile import atomic_write
+
     if title:
-        figure.suptitle(title, fontsize=10)
+        figure.suptitle(title, fontsize=title_size)
     figure.tight_layout()
     with atomic_write(path, "wb") as stream:
         figure.savefig(stream, format="png")
@@ -337,8 +344,6 @@ def save_comparison_png(path: str, panels, truth=None, title: str = "", k: float
     under each.  Written atomically."""
     import matplotlib.pyplot as plt
     from matplotlib.collections import EllipseCollection, LineCollection
-
-    from .mapfile import atomic_write
 
     bounds = truth.bounds() if truth is not None else None
     aspect = (bounds[2] - bounds[0]) / max(1e-9, bounds[3] - bounds[1]) if bounds else 1.0
@@ -374,9 +379,4 @@ def save_comparison_png(path: str, panels, truth=None, title: str = "", k: float
         ax.set_aspect("equal")
         ax.set_title(name, fontsize=9)
         ax.tick_params(labelsize=7)
-    if title:
-        figure.suptitle(title, fontsize=11)
-    figure.tight_layout()
-    with atomic_write(path, "wb") as stream:
-        figure.savefig(stream, format="png")
-    plt.close(figure)
+    _save_figure(figure, path, title, 11)
