@@ -183,3 +183,50 @@ def test_a_long_path_is_thinned_in_the_file(tmp_path, monkeypatch):
     assert 800 <= len(kept) <= 1000 and (np.diff(kept[:, 0]) > 0).all()
     np.testing.assert_allclose(kept[[0, -1]], path[[0, -1]])
     assert np.diff(kept[:, 0]).max() < 0.2                     # evenly thinned: ~5 rows in 1
+
+
+def test_the_largest_map_the_mapper_can_hold_is_within_the_file_limits(tmp_path, route):
+    """Per row of each table of a real SLAM map file, times the mapper's limits: the
+    separators (commas, colons, line ends) and bytes stay within what loading accepts,
+    so a map that was mapped can always be saved and loaded back."""
+    from ndt2d_mapping import validation as v
+
+    truth, odometry = route
+    session = slam_session(truth, odometry)
+    path = str(tmp_path / "slam.yaml")
+    session.save(path, png=False, occupancy=False)
+    lines = open(path, "rb").read().split(b"\n")
+
+    def rows(start):       # the rows of the table that follows the line `start:`
+        i = lines.index(start + b":") + 1
+        out = []
+        while i < len(lines) and lines[i].startswith(b"- "):
+            out.append(lines[i])
+            i += 1
+        return out
+
+    def separators(row):
+        return row.count(b",") + row.count(b":") + 1
+
+    per = {name: max(separators(r) for r in rows(name)) for name in (b"cells", b"keyframes", b"edges", b"trajectory")}
+    widest = {name: max(len(r) + 1 for r in rows(name)) for name in (b"cells", b"keyframes", b"edges", b"trajectory")}
+    edges = 1.2 * v.MAX_KEYFRAMES            # odometry edges and loop closures (at most one per 10 keyframes)
+    total = (v.MAX_CELLS * per[b"cells"] + v.MAX_KEYFRAMES * (per[b"keyframes"] + 1) + edges * per[b"edges"] +
+             v.MAX_FILE_TRAJECTORY_ROWS * per[b"trajectory"] + 1000)
+    assert total <= v.MAX_YAML_SEPARATORS
+    # Bytes: cells rows of up to 125 bytes (7-digit coordinates), the others as wide as here.
+    tables = (v.MAX_CELLS * max(widest[b"cells"], 125) + v.MAX_KEYFRAMES * widest[b"keyframes"] +
+              edges * widest[b"edges"] + v.MAX_FILE_TRAJECTORY_ROWS * widest[b"trajectory"])
+    assert tables <= v.MAX_MAP_FILE_BYTES
+    assert (v.MAX_KEYFRAME_BYTES * 4) // 3 + 6 * v.MAX_KEYFRAMES <= v.MAX_MAP_BLOB_BYTES
+
+
+def test_a_file_of_too_many_values_is_refused_before_parsing(tmp_path):
+    from ndt2d_mapping.errors import UntrustedFileError
+    from ndt2d_mapping.validation import safe_yaml_load
+
+    path = tmp_path / "many.yaml"
+    path.write_text("format: ndt2d_map\nx:\n" + "".join("  k{}: 0\n".format(i) for i in range(1000)))
+    with pytest.raises(UntrustedFileError, match="commas, colons and line ends, more than the limit of 1,500"):
+        safe_yaml_load(str(path), max_separators=1500)
+    assert len(safe_yaml_load(str(path), max_separators=2100)["x"]) == 1000

@@ -31,15 +31,18 @@ MAX_LINE_BYTES = 4 << 20          # characters of one CARMEN log line (100,000 b
 MAX_MESSAGE_BYTES = 16 << 20      # bytes of one message read from a bag
 MAX_CHUNK_BYTES = 256 << 20       # bytes of one (decompressed) bag chunk
 MAX_POSE_SAMPLES = 2_000_000      # transforms / odometry messages kept from one bag
-# A map file's limits, so that whatever the mapper holds can be saved and loaded back:
-MAX_MAP_FILE_BYTES = 64 << 20     # bytes of a map file's tables (rows of numbers: ≈ 30 bytes of memory
-                                  # per byte while parsing), base64 keyframe points not counted
-MAX_MAP_BLOB_BYTES = 192 << 20    # bytes of a map file's base64 keyframe points (cheap to parse)
+# A map file's limits, so that whatever the mapper holds can be saved, and loading any
+# file within them stays under 1 GB of memory (measured: rows of numbers take ≈ 28 bytes
+# of memory per byte while parsing, base64 keyframe points ≈ 4):
+MAX_MAP_FILE_BYTES = 32 << 20     # bytes of a map file besides its base64 keyframe points
+MAX_MAP_BLOB_BYTES = 64 << 20     # bytes of its base64 keyframe points (one line each)
 MAX_YAML_DEPTH = 16               # nesting of a map file (it needs 3)
-MAX_CELLS = 350_000               # cells of one map (≈ 125 bytes a row in the file: 44 MB; Willow Garage: 2,000)
-MAX_KEYFRAMES = 40_000            # keyframes of one SLAM map (20 km of path at 0.5 m; rows of ≈ 300 bytes)
-MAX_KEYFRAME_BYTES = 140 << 20    # their points (float32; base64 in the file: 4/3 of it, within MAX_MAP_BLOB_BYTES)
-MAX_FILE_TRAJECTORY_ROWS = 100_000   # rows of the path a map file keeps (thinned when longer; ≈ 35 bytes a row)
+MAX_YAML_SEPARATORS = 1_800_000   # commas, colons and line ends of a map file: a bound on its
+                                  # scalars (the largest map the mapper can write has 1.6 million)
+MAX_CELLS = 150_000               # cells of one map (≈ 125 bytes a row in the file: 19 MB; Willow Garage: 2,000)
+MAX_KEYFRAMES = 12_000            # keyframes of one SLAM map (6 km of path at 0.5 m; rows of ≈ 300 bytes: 3.6 MB)
+MAX_KEYFRAME_BYTES = 46 << 20     # their points (float32; base64 in the file: 4/3 of it, within MAX_MAP_BLOB_BYTES)
+MAX_FILE_TRAJECTORY_ROWS = 50_000    # rows of the path a map file keeps (thinned when longer; ≈ 35 bytes a row)
 MAX_PATH_POINTS = 1_000_000       # trajectory rows kept (then thinned to every other one)
 MAX_RASTER_PIXELS = 50_000_000    # pixels of the map_server export: ≤ 50 MB
 MAX_MAP_MESSAGE_PIXELS = 16_000_000   # pixels of /map (rospy turns them into a Python list)
@@ -253,12 +256,14 @@ _BLOB_LINE = re.compile(rb"^- '?[A-Za-z0-9+/]{64,}={0,2}'?\r?$", re.MULTILINE)
 
 
 def safe_yaml_load(path: str, max_bytes: int = MAX_MAP_FILE_BYTES, max_depth: int = MAX_YAML_DEPTH,
-                   max_blob_bytes: int = 0):
+                   max_blob_bytes: int = 0, max_separators: int = MAX_YAML_SEPARATORS):
     """Load a YAML document from ``path`` under limits, before anything is expanded:
     at most ``max_bytes`` bytes, ``max_depth`` levels of nesting, no aliases or anchors
     (so no alias bomb), only the standard scalar tags (no ``!!python/...``), one document.
     Lines that are a single long base64 string (``- AAAA...``: one scalar each, cheap to
-    parse) may add up to ``max_blob_bytes`` more.
+    parse) may add up to ``max_blob_bytes`` more.  At most ``max_separators`` commas,
+    colons and line ends: every two scalars are separated by one of them, so this bounds
+    the objects parsing can make, whatever the values are written like.
 
     Built from libyaml's event stream (libyaml's parser is not recursive; PyYAML's C
     composer is, and 50,000 nested brackets overflow its stack).  Raises
@@ -266,14 +271,18 @@ def safe_yaml_load(path: str, max_bytes: int = MAX_MAP_FILE_BYTES, max_depth: in
     import yaml
 
     size = check_file_size(path, max_bytes + max_blob_bytes, "the YAML file")
+    with open(path, "rb") as stream:
+        data = stream.read()
     if size > max_bytes:
-        with open(path, "rb") as stream:
-            data = stream.read()
         blobs = sum(m.end() - m.start() for m in _BLOB_LINE.finditer(data))
-        del data
         if size - blobs > max_bytes:
             raise UntrustedFileError("{}: the YAML file of {:,} bytes besides its base64 lines is larger than the "
                                      "limit of {:,} bytes".format(path, size - blobs, max_bytes))
+    separators = data.count(b",") + data.count(b":") + data.count(b"\n")
+    del data
+    if separators > max_separators:
+        raise UntrustedFileError("{}: the YAML file has {:,} commas, colons and line ends, more than the limit of {:,} (too "
+                                 "many values for a map file)".format(path, separators, max_separators))
     loader_class = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     resolver = yaml.resolver.Resolver()
     constructor = yaml.constructor.SafeConstructor()

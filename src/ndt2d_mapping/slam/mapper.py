@@ -29,8 +29,8 @@ class SlamMapper(MapperBase):
 
     rebuild_tolerance = (0.005, math.radians(0.1))   # m, rad: keyframe moves that rebuild the grid
     # Beyond these (what a map file holds: validation.py), scans are skipped as map_full, so
-    # memory stays bounded and the map can always be saved: 40,000 keyframes (20 km of path
-    # at 0.5 m), 140 MiB of keyframe points, 350,000 cells.
+    # memory stays bounded and the map can always be saved: 12,000 keyframes (6 km of path
+    # at 0.5 m), 46 MiB of keyframe points, 150,000 cells.
     max_keyframes = MAX_KEYFRAMES
     max_keyframe_bytes = MAX_KEYFRAME_BYTES
     max_cells = MAX_CELLS
