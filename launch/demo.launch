@@ -25,6 +25,8 @@
   <!-- The robot's trajectory (SLAM, every scan) and the simulator's truth, as TUM files, for the ATE -->
   <arg name="trajectory_file" default="$(find ndt2d_mapping)/maps/$(arg world).tum"/>
   <arg name="truth_file" default="$(find ndt2d_mapping)/maps/$(arg world).truth.tum"/>
+  <!-- A bag of the drive (laser, odometry, tf, truth) to replay with build_map; empty: none -->
+  <arg name="record_bag" default=""/>
 
   <include file="$(find ndt2d_mapping)/launch/sim.launch">
     <arg name="world" value="$(arg world)"/>
@@ -46,6 +48,8 @@
     <param name="topic" value="/ground_truth/odom"/>
     <param name="output" value="$(arg truth_file)"/>
   </node>
+  <node if="$(eval record_bag != '')" pkg="rosbag" type="record" name="record_bag"
+        args="-O $(arg record_bag) /laser /odom /tf /tf_static /ground_truth/odom"/>
   <node pkg="ndt2d_mapping" type="drive_route" name="drive_route" output="screen" required="true">
     <!-- start once the mapper has taken its first scan: the map begins where the robot stands -->
     <param name="wait_for" value="/data_handle/pose"/>

@@ -8,7 +8,8 @@ import pytest
 from helpers import corridor, furnished_room, scan_points_at
 from ndt2d_mapping import se2
 from ndt2d_mapping.ndt.score import NDTTarget
-from ndt2d_mapping.slam.matcher import (INCONSISTENT, LocalMap, MatcherConfig, Prior, match, voxel_filter)
+from ndt2d_mapping.slam.matcher import (INCONSISTENT, LocalMap, MatcherConfig, Prior, match, unskew, voxel_filter,
+                                       voxel_indices)
 
 
 def map_points(segments, poses, **scan):
@@ -67,6 +68,42 @@ def test_recovers_known_offsets_in_a_room(room_map, offset):
     assert se2.distance(result.pose, truth) < 0.03
     assert abs(math.remainder(result.pose[2] - truth[2], 2 * math.pi)) < math.radians(0.5)
     assert result.overlap > 0.8 and not result.degenerate
+
+
+@pytest.mark.parametrize("rate", [0.1, -0.1, 0.2])
+def test_skew_of_a_wobbling_deskew_is_found_and_removed(room_map, rate):
+    """A standing robot's 720-ray sweep (0.1 s) de-skewed with odometry that claims a turn
+    of ``rate`` rad/s (0.6-1.1 deg over the sweep): each ray turned by rate x its time.
+    Matched with the rays' times, the yaw-rate error is found (to the 0.03 rad/s this
+    room's local map allows) and the heading is the true one; without them the heading
+    takes the bend's average, rate x 0.05 s."""
+    segments, local = room_map
+    truth = np.array([0.4, -0.3, 0.2])
+    clean = scan_points_at(segments, truth, noise=0.005, rng=np.random.default_rng(8))
+    assert len(clean) == 720                      # a closed room: every ray returns
+    times = np.arange(720) * (0.1 / 720)
+    bent = unskew(clean, times, rate)             # what the wrong de-skewing made of it
+    index = voxel_indices(bent, 0.1)
+    start = se2.compose(truth, (0.05, -0.04, math.radians(1.0)))
+    plain = match(local, bent[index], start)
+    skewed = match(local, bent[index], start, times=times[index])
+    assert plain.success and skewed.success and plain.skew == 0.0
+    assert skewed.skew == pytest.approx(-rate, abs=0.03)
+    heading = abs(math.remainder(skewed.pose[2] - truth[2], 2 * math.pi))
+    bend = abs(rate) * 0.05
+    assert heading < 0.25 * bend
+    assert abs(math.remainder(plain.pose[2] - truth[2], 2 * math.pi)) > 0.6 * bend
+    assert se2.distance(skewed.pose, truth) < 0.01
+    # The corrected points: the clean scan again, to 0.03 rad/s x 0.1 s at the room's 6 m.
+    fixed = unskew(bent, times, skewed.skew)
+    assert np.abs(fixed - clean).max() < 0.03 * 0.1 * 6.5
+
+
+def test_voxel_indices_are_the_points_voxel_filter_keeps():
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-5, 5, (2000, 2))
+    for size, most in [(0.1, None), (0.5, None), (0.2, 150)]:
+        np.testing.assert_array_equal(points[voxel_indices(points, size, most)], voxel_filter(points, size, most))
 
 
 def test_recovers_offsets_with_180_degree_scans(room_map):

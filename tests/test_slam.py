@@ -58,7 +58,7 @@ class DeadReckoning(SlamEstimator):
     """The estimator with a front end that never matches: odometry between keyframes,
     so that only the loop closures can correct anything."""
 
-    def _estimate(self, points, odom, prediction, prior, always=False):
+    def _estimate(self, points, odom, prediction, prior, always=False, times=None):
         return ScanEstimate(prediction, FAILED)
 
 
@@ -251,3 +251,30 @@ def test_localization_converges_from_an_offset_start_and_recovers_when_kidnapped
     assert LOST in statuses and localizer.recoveries >= 1
     assert statuses[-1] == TRACKING
     assert se2.distance(estimate.pose, moved) < 0.1 and se2.angle_difference(estimate.pose, moved) < math.radians(2)
+
+
+def test_skew_correction_straightens_a_keyframe_bent_by_wobbling_odometry():
+    """A keyframe whose sweep was de-skewed with odometry that wobbled 1 deg within it
+    (0.175 rad/s): with ``skew_correction`` its points join the map straightened, on the
+    true walls; without, bent."""
+    segments = furnished_room()
+    first, second = np.array([0.0, 0.0, 0.0]), np.array([0.6, 0.1, 0.05])
+    times = np.arange(720) * (0.1 / 720)
+    clean = scan_points_at(segments, second, noise=0.003, rng=np.random.default_rng(4))
+    assert len(clean) == 720
+    angle = 0.175 * times
+    bent = np.column_stack([np.cos(angle) * clean[:, 0] - np.sin(angle) * clean[:, 1],
+                            np.sin(angle) * clean[:, 0] + np.cos(angle) * clean[:, 1]])
+    truth_points = se2.transform_points(second, clean)
+    errors = {}
+    for correct in (False, True):
+        estimator = SlamEstimator(replace(SlamConfig(), skew_correction=correct, loop_closure=False))
+        estimator.process(0.0, scan_points_at(segments, first, noise=0.003), first, times)
+        estimate = estimator.process(1.0, bent, second, times)
+        assert estimate.keyframe and estimate.status == "matched"
+        assert estimator.stats.skew_corrected == int(correct)
+        mapped = estimator.keyframes.points_in_map(estimator.graph.poses, [1])
+        nearest = np.sqrt(((mapped[:, None, :] - truth_points[None, :, :]) ** 2).sum(axis=2).min(axis=1))
+        errors[correct] = (float(np.mean(nearest)), abs(math.remainder(estimator.graph.poses[1][2] - second[2], 2 * math.pi)))
+    assert errors[True][0] < 0.5 * errors[False][0]
+    assert errors[True][1] < math.radians(0.15) < errors[False][1]

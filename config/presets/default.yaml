@@ -73,6 +73,12 @@ match_min_overlap: 0.35
 # A direction constrained less than this fraction of the best-constrained one (a
 # corridor's axis) is degenerate: the odometry is kept along it (default 0.04).
 degeneracy_ratio: 0.04
+# A sweeping laser's keyframes: also estimate a yaw-rate error of the motion the scan
+# was de-skewed with (odometry whose heading wobbles within one sweep bends the scan)
+# and remove it before the points join the map (default false: measured on Willow
+# Garage it halves the keyframes' heading error with wobbly odometry, but adds
+# 0.01 deg of noise with smooth odometry, and the maps' scores did not improve).
+skew_correction: false
 # The odometry prediction's uncertainty, the prior of each match: a base standard
 # deviation [m, rad] (default 0.03, 0.0175) ...
 prediction_stddev_xy: 0.03

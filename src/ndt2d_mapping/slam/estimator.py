@@ -23,7 +23,7 @@ from .. import se2
 from ..errors import ConfigError
 from .keyframes import Keyframe, KeyframeStore
 from .loop_closure import LoopCandidate, LoopCloser, LoopConfig
-from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match, voxel_filter
+from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match, unskew, voxel_filter, voxel_indices
 from .pose_graph import LOOP, ODOMETRY, PoseGraph, covariance_to_local
 
 # How a scan's pose was found.
@@ -71,6 +71,7 @@ class SlamConfig:
     loop_min_overlap: float = 0.55
     loop_max_ambiguity: float = 0.9
     loop_kernel: str = "cauchy"
+    skew_correction: bool = False                 # keyframes: estimate the de-skewing's yaw-rate error
 
     def matcher(self) -> MatcherConfig:
         return replace(MatcherConfig(), cell_sizes=tuple(float(s) for s in self.match_cell_sizes),
@@ -108,7 +109,7 @@ class SlamConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ConfigError("parameter {!r} must be an integer >= {}, got {!r}".format(name, low, value))
-        for name in ("scan_matching", "loop_closure"):
+        for name in ("scan_matching", "loop_closure", "skew_correction"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError("parameter {!r} must be true or false, got {!r}".format(name, getattr(self, name)))
         for name in ("match_min_overlap", "loop_min_overlap", "loop_max_ambiguity"):
@@ -140,6 +141,7 @@ class SlamStatistics:
     predicted: int = 0
     failed: Dict[str, int] = field(default_factory=dict)
     degenerate: int = 0
+    skew_corrected: int = 0          # keyframes whose de-skewing's yaw-rate error was removed
     iterations: int = 0
     score_sum: float = 0.0
     keyframes: int = 0
@@ -212,13 +214,20 @@ class SlamEstimator:
         return np.array(self._stamps), poses
 
     # ------------------------------------------------------------------ processing
-    def process(self, stamp: float, points: np.ndarray, odom_pose=None) -> ScanEstimate:
+    def process(self, stamp: float, points: np.ndarray, odom_pose=None, times=None) -> ScanEstimate:
         """One scan: ``points`` (N, 2) in the laser frame at ``stamp``; ``odom_pose`` the
-        odometry's laser pose then (None without odometry)."""
+        odometry's laser pose then (None without odometry); ``times`` (N,) each point's ray
+        time after ``stamp`` (s), for a sweeping laser: a scan that becomes a keyframe then
+        has the yaw-rate error of its de-skewing estimated and removed (``skew_correction``)
+        before its points join the map."""
         started = time.perf_counter()
         cfg = self.config
         odom = None if odom_pose is None else np.asarray(odom_pose, dtype=float)
         points = np.asarray(points, dtype=float).reshape(-1, 2)
+        if times is not None:
+            times = np.asarray(times, dtype=float).reshape(-1)
+            if len(times) != len(points) or not cfg.skew_correction or not np.isfinite(times).all():
+                times = None
         self.stats.scans += 1
         if not len(self.keyframes):
             pose = odom.copy() if odom is not None else np.zeros(3)
@@ -233,13 +242,17 @@ class SlamEstimator:
             # A scan that will be a keyframe is always matched: its points become the map.
             keyframe_due = se2.distance(anchor_pose, prediction) >= 0.8 * cfg.keyframe_distance or \
                 se2.angle_difference(anchor_pose, prediction) >= 0.8 * cfg.keyframe_angle
-            estimate = self._estimate(points, odom, prediction, prior, always=keyframe_due)
+            estimate = self._estimate(points, odom, prediction, prior, always=keyframe_due,
+                                      times=times if keyframe_due else None)
             if stamp > self._last_stamp:      # for the constant-velocity prediction (no odometry)
                 self._velocity = (se2.between(self._last_pose, estimate.pose), stamp - self._last_stamp)
             anchor = len(self.keyframes) - 1
             anchor_pose = self.graph.poses[anchor]
             if se2.distance(anchor_pose, estimate.pose) >= cfg.keyframe_distance or \
                     se2.angle_difference(anchor_pose, estimate.pose) >= cfg.keyframe_angle:
+                if estimate.match is not None and estimate.status == MATCHED and estimate.match.skew:
+                    points = unskew(points, times, estimate.match.skew)
+                    self.stats.skew_corrected += 1
                 self._add_keyframe(stamp, points, odom, estimate.pose, prior, estimate)
         self._last_pose, self._last_odom, self._last_stamp = estimate.pose.copy(), odom, float(stamp)
         anchor = len(self.keyframes) - 1
@@ -267,7 +280,7 @@ class SlamEstimator:
         return prediction, Prior.diagonal(prediction, sxy, syaw)
 
     def _estimate(self, points: np.ndarray, odom, prediction: np.ndarray, prior: Prior,
-                  always: bool = False) -> ScanEstimate:
+                  always: bool = False, times: Optional[np.ndarray] = None) -> ScanEstimate:
         cfg = self.config
         if not cfg.scan_matching:
             return ScanEstimate(prediction, UNMATCHED)
@@ -280,19 +293,22 @@ class SlamEstimator:
                 self.stats.predicted += 1
                 return ScanEstimate(prediction, PREDICTED)
         started = time.perf_counter()
-        query = self._query(points)
+        index = self._query_index(points)
+        query = points[index]
+        query_times = None if times is None else times[index]
         sxy = math.sqrt(prior.covariance[0, 0])
         syaw = math.sqrt(prior.covariance[2, 2])
         confident = sxy <= 0.1 and syaw <= math.radians(3.0)
         fine = [len(self.local_map.levels) - 1]
         # Odometry first: from the prediction (the fine level alone when it is close).
-        result = match(self.local_map, query, prediction, prior, self.matcher, levels=fine if confident else None)
+        result = match(self.local_map, query, prediction, prior, self.matcher, levels=fine if confident else None,
+                       times=query_times)
         if not result.success:
             # Then the whole basin: every level and headings around the prediction; the
             # better of the two by the final score (a heading search alone can prefer a
             # wrong heading, so it never replaces a good match from the prediction).
             searched = match(self.local_map, query, prediction, prior, self.matcher,
-                             search_yaw=max(3 * syaw, math.radians(10.0)))
+                             search_yaw=max(3 * syaw, math.radians(10.0)), times=query_times)
             if searched.success and (not result.success or searched.score > result.score):
                 result = searched
         self.stats.matching_time += time.perf_counter() - started
@@ -312,9 +328,13 @@ class SlamEstimator:
 
     def _query(self, points: np.ndarray) -> np.ndarray:
         """A scan's points for matching: within local_map_radius, thinned."""
+        return points[self._query_index(points)]
+
+    def _query_index(self, points: np.ndarray) -> np.ndarray:
+        """Indices of :meth:`_query`'s points in ``points``."""
         cfg = self.config
-        near = points[np.hypot(points[:, 0], points[:, 1]) <= cfg.local_map_radius]
-        return voxel_filter(near, cfg.match_resolution, cfg.match_max_points)
+        near = np.flatnonzero(np.hypot(points[:, 0], points[:, 1]) <= cfg.local_map_radius)
+        return near[voxel_indices(points[near], cfg.match_resolution, cfg.match_max_points)]
 
     # ------------------------------------------------------------------ keyframes and loops
     def _add_keyframe(self, stamp: float, points: np.ndarray, odom, pose: np.ndarray, prior: Optional[Prior],

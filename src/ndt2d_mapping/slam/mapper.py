@@ -63,7 +63,10 @@ class SlamMapper(MapperBase):
             points = deskewed_points(scan, poses, valid)
         else:
             points = deskewed_points(scan, np.zeros(3), valid)
-        estimate = self.estimator.process(scan.stamp, points, odom)
+        times = None
+        if scan.time_increment > 0 and len(points) > 1:    # a sweep: each point's ray time after the stamp
+            times = scan.time_increment * (np.arange(len(valid)) if valid.all() else np.flatnonzero(valid))
+        estimate = self.estimator.process(scan.stamp, points, odom, times)
         self.last_estimate = estimate
         self.last_pose = estimate.pose.copy()
         self._used(started, len(points))

@@ -147,6 +147,7 @@ class MatchResult:
     scale: float = 1.0
     correction: float = 0.0       # Mahalanobis² of the move from the prior (0 without one)
     converged_pose: Optional[np.ndarray] = None   # where it converged, when not trusted
+    skew: float = 0.0             # rad/s, the de-skewing's yaw-rate error found (match(times=...))
 
 
 def inverse3(m: np.ndarray) -> np.ndarray:
@@ -348,7 +349,7 @@ def _newton(objective: "_Objective", pose: np.ndarray, ev, value, gradient, hess
 
 def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prior] = None,
           config: Optional[MatcherConfig] = None, levels: Optional[Sequence[int]] = None,
-          search_yaw: float = 0.0) -> MatchResult:
+          search_yaw: float = 0.0, times: Optional[np.ndarray] = None) -> MatchResult:
     """Register ``points`` (N, 2, in the scan's frame) to ``local_map``, starting at
     ``initial`` (x, y, θ), the scan frame's pose in the map frame.
 
@@ -356,7 +357,10 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
     gate, and the covariance along degenerate directions); ``levels``: which of the
     local map's levels to use (default: all, coarse to fine); ``search_yaw`` (rad): first
     try headings within ±search_yaw of the initial one (steps of ``yaw_search_step``) at
-    the coarsest level, for starts further off in rotation than Newton's basin."""
+    the coarsest level, for starts further off in rotation than Newton's basin;
+    ``times`` (N,): each point's ray time after the scan's stamp (s), to estimate the
+    de-skewing's yaw-rate error too (``result.skew``, rad/s; the result's pose then
+    belongs to ``unskew(points, times, result.skew)``)."""
     config = config or local_map.config
     points = np.asarray(points, dtype=float).reshape(-1, 2)
     start = np.asarray(initial, dtype=float).copy()
@@ -391,11 +395,17 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
                 pose, ev, value, gradient, hessian, used = _newton(objective, pose, ev, value, gradient, hessian,
                                                                    scale, frozen, config)
                 iterations += used
+    skew = 0.0
     if config.line_iterations and ev.matched >= config.min_points:
-        refined = _refine_point_to_line(local_map.levels[chosen[-1]], points, pose, scale, frozen, config)
+        target = local_map.levels[chosen[-1]]
+        refined = _refine_point_to_line(target, points, pose, scale, frozen, config, times)
+        if refined is None and times is not None:
+            refined = _refine_point_to_line(target, points, pose, scale, frozen, config)
         if refined is not None:
-            pose = refined
-            ev = local_map.levels[chosen[-1]].evaluate(points, pose, 2)
+            pose, skew = refined
+            if skew:
+                points = unskew(points, times, skew)
+            ev = target.evaluate(points, pose, 2)
     pose[2] = math.remainder(pose[2], 2 * math.pi)
     # The result at the finest level used: its last evaluation is at the final pose.
     n = len(points)
@@ -404,6 +414,7 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
     covariance = _covariance(ev, target, prior, scale, frozen, config)
     degenerate = len(frozen) > 0
     result = MatchResult(pose, covariance, True, OK, iterations, score, overlap, degenerate, frozen, scale)
+    result.skew = skew
     if prior is not None:
         d = pose - prior.pose
         d[2] = math.remainder(d[2], 2 * math.pi)
@@ -420,20 +431,39 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
 
 
 def _refine_point_to_line(target: NDTTarget, points: np.ndarray, pose: np.ndarray, scale: float,
-                          frozen: np.ndarray, config: MatcherConfig) -> Optional[np.ndarray]:
+                          frozen: np.ndarray, config: MatcherConfig,
+                          times: Optional[np.ndarray] = None) -> Optional[Tuple[np.ndarray, float]]:
     """Gauss-Newton on the distances of the points to the lines of the elongated cells
     they fall in (the line through the cell's mean along its major axis), with Cauchy
     weights: NDT's score also pulls points along a wall towards the cell's mean, which
     biases the match by a centimetre or two and a few tenths of a degree; the distance
     across the wall alone does not.  Directions the lines constrain less than
-    ``degeneracy_ratio`` of the best (and the frozen ones) are not moved along.  Returns
-    the refined pose, or None if too few points lie on lines."""
-    d = np.array([1.0, 1.0, 1.0 / scale])
-    px, py = points[:, 0], points[:, 1]
+    ``degeneracy_ratio`` of the best (and the frozen ones) are not moved along.
+
+    With ``times`` (s of each point's ray after the scan's stamp) a fourth unknown, the
+    **skew**: a yaw-rate error of the motion the scan was de-skewed with (odometry whose
+    heading wobbles by a few tenths of a degree within one sweep bends the scan by as
+    much), each point turned by rate × its time (:func:`unskew`).  Returns (pose, rate),
+    or None if too few points lie on lines or the correction is implausibly large."""
+    skewed = times is not None and len(times) == len(points) and float(np.ptp(times)) > 0
+    if skewed:
+        times = np.asarray(times, dtype=float)
+        mean_time = float(times.mean())
+        centred = times - mean_time               # decorrelates the rate from the heading
+        spread = max(float(np.sqrt(np.mean(centred ** 2))), 1e-9)
+        d = np.array([1.0, 1.0, 1.0 / scale, 1.0 / (scale * spread)])
+        if len(frozen):
+            frozen = np.column_stack([frozen, np.zeros(len(frozen))])
+    else:
+        d = np.array([1.0, 1.0, 1.0 / scale])
     c_scale = config.line_scale
-    current = pose.copy()
+    current = np.append(pose.copy(), 0.0) if skewed else pose.copy()
     for _ in range(config.line_iterations):
         c, s = math.cos(current[2]), math.sin(current[2])
+        px, py = points[:, 0], points[:, 1]
+        if skewed and current[3] != 0.0:
+            turned = unskew(points, centred, current[3])
+            px, py = turned[:, 0], turned[:, 1]
         qx, qy = c * px - s * py + current[0], s * px + c * py + current[1]
         which, flat = target.lookup(np.column_stack([qx, qy]))
         line = target.flatness[flat] < config.line_flatness
@@ -445,7 +475,9 @@ def _refine_point_to_line(target: NDTTarget, points: np.ndarray, pose: np.ndarra
         w = 1.0 / (1.0 + (r / c_scale) ** 2)
         w[np.abs(r) > 3 * c_scale] = 0.0
         jx, jy = -(s * px + c * py)[which], (c * px - s * py)[which]
-        J = np.column_stack([n[:, 0], n[:, 1], n[:, 0] * jx + n[:, 1] * jy]) * d   # scaled coordinates
+        rotation = n[:, 0] * jx + n[:, 1] * jy
+        columns = [n[:, 0], n[:, 1], rotation] + ([rotation * centred[which]] if skewed else [])
+        J = np.column_stack(columns) * d   # scaled coordinates
         H = (J * w[:, None]).T @ J
         g = (J * w[:, None]).T @ r
         values, vectors = np.linalg.eigh(H)
@@ -455,16 +487,26 @@ def _refine_point_to_line(target: NDTTarget, points: np.ndarray, pose: np.ndarra
         step = -(vectors[:, strong] / values[strong]) @ (vectors[:, strong].T @ g)
         if len(frozen):
             step -= frozen.T @ (frozen @ step)
-        step = _limit(step * d, config)
+        step = step * d
+        step[:3] = _limit(step[:3], config)
         current = current + step
-        if math.hypot(step[0], step[1]) < config.translation_tolerance and abs(step[2]) < config.rotation_tolerance:
+        if math.hypot(step[0], step[1]) < config.translation_tolerance and abs(step[2]) < config.rotation_tolerance \
+                and (not skewed or abs(step[3]) * spread < config.rotation_tolerance):
             break
+    rate = 0.0
+    if skewed:
+        rate = float(current[3])
+        if abs(rate) * float(np.abs(centred).max()) > config.line_max_correction[1]:
+            return None
+        # The fit turned each point by rate × (t − mean t); the same as the frame turned
+        # by −rate × mean t and each point by rate × t (:func:`unskew` of the stamp's frame).
+        current = np.array([current[0], current[1], current[2] - rate * mean_time])
     # A refinement is a correction of millimetres: a large one means the lines disagree
     # with the NDT match (a cell assignment gone wrong) - keep the NDT result then.
     if math.hypot(*(current[:2] - pose[:2])) > config.line_max_correction[0] or \
             abs(math.remainder(current[2] - pose[2], 2 * math.pi)) > config.line_max_correction[1]:
         return None
-    return current
+    return current, rate
 
 
 def _points_per_cell(ev: Evaluation, target: NDTTarget) -> float:
@@ -502,15 +544,32 @@ def _covariance(ev: Evaluation, target: NDTTarget, prior: Optional[Prior], scale
     return covariance
 
 
+def voxel_indices(points: np.ndarray, size: float, max_points: Optional[int] = None) -> np.ndarray:
+    """Indices of the points :func:`voxel_filter` keeps, in order."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    index = np.arange(len(points))
+    if len(points) and size > 0:
+        keys = np.floor(points / size).astype(np.int64)
+        _, first = np.unique(keys[:, 0] * 4_000_003 + keys[:, 1], return_index=True)
+        index = np.sort(first)
+    if max_points is not None and len(index) > max_points:
+        index = index[np.linspace(0, len(index) - 1, max_points).astype(np.int64)]
+    return index
+
+
 def voxel_filter(points: np.ndarray, size: float, max_points: Optional[int] = None) -> np.ndarray:
     """One point per ``size`` × ``size`` square (the first of each, in order), then at most
     ``max_points`` of them evenly spaced: (M, 2)."""
     points = np.asarray(points, dtype=float).reshape(-1, 2)
-    if len(points) and size > 0:
-        keys = np.floor(points / size).astype(np.int64)
-        _, first = np.unique(keys[:, 0] * 4_000_003 + keys[:, 1], return_index=True)
-        points = points[np.sort(first)]
-    if max_points is not None and len(points) > max_points:
-        points = points[np.linspace(0, len(points) - 1, max_points).astype(np.int64)]
-    return points
+    return points[voxel_indices(points, size, max_points)]
 
+
+def unskew(points: np.ndarray, times: np.ndarray, rate: float) -> np.ndarray:
+    """``points`` (N, 2, the laser frame at the scan's stamp) with each turned about the
+    laser by ``rate`` × its ray's ``times`` (s after the stamp): the correction of a
+    yaw-rate error ``rate`` (rad/s) in the motion the scan was de-skewed with."""
+    if rate == 0.0:
+        return points
+    angle = rate * np.asarray(times, dtype=float)
+    c, s = np.cos(angle), np.sin(angle)
+    return np.column_stack([c * points[:, 0] - s * points[:, 1], s * points[:, 0] + c * points[:, 1]])
