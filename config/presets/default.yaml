@@ -103,6 +103,12 @@ keyframe_angle: 0.35
 keyframe_resolution: 0.05
 # ... and at most this many points: at most 8 x this + 56 bytes per keyframe (default 1000).
 keyframe_max_points: 1000
+# The edge between consecutive keyframes in the pose graph: the match's covariance plus
+# this standard deviation [m, rad] (default 0.003, 0.001).  Loop closures get the
+# matcher's larger 0.01 m / 0.004 rad for NDT's bias, which consecutive keyframes,
+# matched against the same local map, share, so it cancels in their relative pose.
+keyframe_edge_stddev_xy: 0.003
+keyframe_edge_stddev_yaw: 0.001
 # The local map that scans are matched to: the last this many keyframes (default 15) ...
 local_map_keyframes: 15
 # ... within this distance of the robot; farther scan points are mapped but not matched

@@ -44,6 +44,10 @@ class SlamConfig:
     keyframe_angle: float = 0.35
     keyframe_resolution: float = 0.05
     keyframe_max_points: int = 1000
+    # σ added to the edge between consecutive keyframes (m, rad); loop edges get the
+    # matcher's larger floor (see _add_keyframe)
+    keyframe_edge_stddev_xy: float = 0.003
+    keyframe_edge_stddev_yaw: float = 0.001
     local_map_keyframes: int = 15
     local_map_radius: float = 50.0                # m: local-map and scan points farther away are not matched
     match_min_distance: float = 0.1               # scans after less motion than this (by odometry) ...
@@ -100,7 +104,7 @@ class SlamConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or not math.isfinite(value):
                 raise ConfigError("parameter {!r} must be a positive number, got {!r}".format(name, value))
         for name in ("odometry_error_distance", "odometry_error_rotation", "odometry_error_yaw_per_metre",
-                     "loop_min_travel", "loop_drift_rate"):
+                     "loop_min_travel", "loop_drift_rate", "keyframe_edge_stddev_xy", "keyframe_edge_stddev_yaw"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0 or not math.isfinite(value):
                 raise ConfigError("parameter {!r} must be a number >= 0, got {!r}".format(name, value))
@@ -348,7 +352,14 @@ class SlamEstimator:
         key = self.graph.add_pose(pose)
         if previous >= 0:
             if estimate.match is not None and estimate.status == MATCHED:
-                covariance = estimate.match.covariance
+                # Both keyframes were matched against much the same local map from much the
+                # same place, so most of NDT's bias (the matcher's covariance floor, 1 cm /
+                # 0.23 deg, right for a loop closure's different view) is common to them and
+                # cancels in their relative pose; with the full floor the chain of keyframes
+                # is several times softer than it is (measured on replayed demos: 3 mm per
+                # edge), and every loop closure's own error bends it.
+                sxy, syaw = cfg.keyframe_edge_stddev_xy, cfg.keyframe_edge_stddev_yaw
+                covariance = estimate.match.model_covariance + np.diag([sxy * sxy, sxy * sxy, syaw * syaw])
             else:
                 covariance = prior.covariance
             relative = se2.between(self.graph.poses[previous], pose)

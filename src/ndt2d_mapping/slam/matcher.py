@@ -148,6 +148,7 @@ class MatchResult:
     correction: float = 0.0       # Mahalanobis² of the move from the prior (0 without one)
     converged_pose: Optional[np.ndarray] = None   # where it converged, when not trusted
     skew: float = 0.0             # rad/s, the de-skewing's yaw-rate error found (match(times=...))
+    model_covariance: Optional[np.ndarray] = None   # ``covariance`` without the floor for NDT's bias
 
 
 def inverse3(m: np.ndarray) -> np.ndarray:
@@ -411,10 +412,12 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
     n = len(points)
     overlap = ev.inliers / n
     score = -ev.score / (target.weight * n * target.grid_count)
-    covariance = _covariance(ev, target, prior, scale, frozen, config)
+    model_covariance = _covariance(ev, target, prior, scale, frozen, config)
     degenerate = len(frozen) > 0
-    result = MatchResult(pose, covariance, True, OK, iterations, score, overlap, degenerate, frozen, scale)
+    result = MatchResult(pose, with_floor(model_covariance, config), True, OK, iterations, score, overlap, degenerate,
+                         frozen, scale)
     result.skew = skew
+    result.model_covariance = model_covariance
     if prior is not None:
         d = pose - prior.pose
         d[2] = math.remainder(d[2], 2 * math.pi)
@@ -426,7 +429,7 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
     if not result.success:
         result.converged_pose = result.pose
         result.pose = (prior.pose if prior is not None else start).copy()
-        result.covariance = fallback_covariance
+        result.covariance = result.model_covariance = fallback_covariance
     return result
 
 
@@ -519,7 +522,8 @@ def _covariance(ev: Evaluation, target: NDTTarget, prior: Optional[Prior], scale
                 config: MatcherConfig) -> np.ndarray:
     """The match's covariance: the NDT Hessian as the information of independent cells
     (a point counts once, not once per grid; points of one cell are not independent),
-    without the degenerate directions, plus the prior's information, plus a floor."""
+    without the degenerate directions, plus the prior's information (the floor for NDT's
+    bias is added by :func:`with_floor`)."""
     hessian = ev.hessian
     values = np.linalg.eigvalsh(hessian)
     if values[0] <= 0:   # away from a clean minimum: use the normal information's shape
@@ -538,10 +542,13 @@ def _covariance(ev: Evaluation, target: NDTTarget, prior: Optional[Prior], scale
     else:
         information = information + np.diag([1e-4, 1e-4, 1e-4])   # an uninformative 100 m / 100 rad prior
     covariance = inverse3(information)
-    covariance = 0.5 * (covariance + covariance.T)
+    return 0.5 * (covariance + covariance.T)
+
+
+def with_floor(covariance: np.ndarray, config: MatcherConfig) -> np.ndarray:
+    """``covariance`` plus the floor for NDT's own bias (``covariance_floor``)."""
     sx, sy = config.covariance_floor
-    covariance += np.diag([sx * sx, sx * sx, sy * sy])
-    return covariance
+    return covariance + np.diag([sx * sx, sx * sx, sy * sy])
 
 
 def voxel_indices(points: np.ndarray, size: float, max_points: Optional[int] = None) -> np.ndarray:
