@@ -9,10 +9,12 @@
   <arg name="gui" default="false"/>
   <arg name="gui_camera" default="follow"/>
   <arg name="show_window" default="false"/>
-  <!-- Up to 20x real time (0: as fast as the machine can).  The route driver keeps up: it
+  <!-- Up to 12x real time (0: as fast as the machine can).  The route driver keeps up: it
        answers each pose as it arrives, and the robot stays level when a late command lets
-       the watchdog stop it.  20 rather than 0 leaves the mapper and the driver some CPU. -->
-  <arg name="real_time_factor" default="20"/>
+       the watchdog stop it.  At 20x the simulator took so much of two cores that in 3 of
+       12 demos the mapper fell behind and dropped 600-750 of 7,800 scans; at 12x it dropped
+       0.1-4.3 % in five (counted as queue_full). -->
+  <arg name="real_time_factor" default="12"/>
   <arg name="stop_and_scan" default="false"/>
   <arg name="rolling_scan" default="true"/>
   <arg name="ideal_odometry" default="false"/>

@@ -82,6 +82,14 @@ def test_slam_through_the_pipeline_publishes_the_correction(drive):
     graph = pipeline.pose_graph()
     assert graph is not None and len(graph[0]) >= 5 and all(kind in ("odometry", "loop") for _, _, kind in graph[1])
     assert pipeline.changed_cells and pipeline.map_dirty
+    # Read while the worker is between a keyframe's pose and its edge (the demo's node died
+    # of that: an edge to a pose the copied array did not hold yet), the graph is consistent.
+    estimator = session.mapper.estimator
+    count = len(estimator.graph.poses)
+    estimator.graph.add_edge(count - 1, count, (0.5, 0.0, 0.0), np.eye(3) * 1e-4)
+    poses, edges = pipeline.pose_graph()
+    assert len(poses) == count and len(edges) == len(graph[1])
+    assert all(i < count and j < count for i, j, _ in edges)
 
 
 def test_tilted_scans_are_skipped_and_counted(drive):

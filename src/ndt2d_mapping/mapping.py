@@ -33,6 +33,7 @@ ROTATING = "rotating"
 MOVING = "moving"
 NO_POSE = "no_pose"
 MAP_FULL = "map_full"     # the map reached max_cells: scans are no longer added
+QUEUE_FULL = "queue_full"  # the node's mapper was behind: the oldest queued scan was dropped
 
 
 @dataclass(frozen=True)

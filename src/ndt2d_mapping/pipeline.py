@@ -403,11 +403,14 @@ class ScanPipeline:
         return stamps, poses
 
     def pose_graph(self) -> Optional[Tuple[np.ndarray, List[Tuple[int, int, str]]]]:
-        """(keyframe poses (K, 3), [(i, j, kind)] of the active edges) with SLAM, else None."""
+        """(keyframe poses (K, 3), [(i, j, kind)] of the active edges) with SLAM, else None
+        (call under :attr:`lock`: the worker adds a keyframe's pose and then its edge)."""
         if not self.session.slam:
             return None
         graph = self.session.mapper.estimator.graph
-        return graph.poses.copy(), [(e.i, e.j, e.kind) for e in graph.edges if e.active]
+        poses = graph.poses.copy()
+        count = len(poses)
+        return poses, [(e.i, e.j, e.kind) for e in list(graph.edges) if e.active and e.i < count and e.j < count]
 
     def statistics(self) -> Dict[str, object]:
         """Numbers for /diagnostics (call under :attr:`lock`)."""

@@ -50,7 +50,7 @@ from visualization_msgs.msg import MarkerArray
 from .. import se2
 from ..errors import ConfigError, InputRejected, MapFileError
 from ..mapfile import load_map, refuse_replacing_map
-from ..mapping import MAPPING_KEYS, load_preset
+from ..mapping import MAPPING_KEYS, QUEUE_FULL, load_preset
 from ..occupancy import raster_bounds, render_occupancy
 from ..pipeline import LOCALIZATION, NODE_KEYS, NodeConfig, OdometryTracker, ScanPipeline, node_config_from_dict
 from ..poses import PoseOutOfRange
@@ -144,6 +144,7 @@ class Robot:
         self.tf_broadcaster = tf2_ros.TransformBroadcaster()
         self.pipeline = ScanPipeline(session, params.pipeline(), self._lookup, localizer=localizer)
         self.lock = self.pipeline.lock
+        self._dropped_counted = 0
         self.odometry = OdometryHandler(self.pipeline.odometry)
         self.laser = LaserHandler()
         self.markers_pub = rospy.Publisher("~markers", MarkerArray, queue_size=2, latch=True)
@@ -192,9 +193,17 @@ class Robot:
                 se2.quaternion_tilt(q.x, q.y, q.z, q.w))
 
     # ------------------------------------------------------------------ the worker
+    def count_dropped(self) -> None:
+        """Count the scans the queue dropped (the mapper was behind) as skipped scans, so
+        the summary, the map file and ``scans used X of Y`` include them."""
+        while self._dropped_counted < self.laser.dropped:
+            self.pipeline._skip(QUEUE_FULL)
+            self._dropped_counted += 1
+
     def work(self):
         """Drain the laser queue until shutdown (runs in its own thread)."""
         while not rospy.is_shutdown():
+            self.count_dropped()
             msg = self.laser.pop()
             if msg is None:
                 self.laser.event.wait(0.1)
@@ -284,10 +293,11 @@ class Robot:
         self.markers_pub.publish(array)
 
     def publish_pose_graph(self):
-        graph = self.pipeline.pose_graph()
+        with self.lock:      # not while the worker adds a keyframe (its pose, then its edge)
+            graph = self.pipeline.pose_graph()
+            version = self.session.mapper.estimator.version if graph is not None else None
         stamp = rospy.Time.now()
         if graph is not None:
-            version = self.session.mapper.estimator.version
             if version != self._graph_version:
                 self._graph_version = version
                 poses, edges = graph
@@ -459,6 +469,20 @@ def fallback_save_path(path: str) -> Optional[str]:
     return None
 
 
+def _guarded(publish) -> None:
+    """Run one of the main loop's publishers: an error in it is logged (with where it
+    happened), never allowed to end the node and with it the mapping session."""
+    try:
+        publish()
+    except rospy.ROSInterruptException:
+        raise
+    except Exception as error:  # noqa: BLE001 - the map and the worker must outlive a publisher's bug
+        import traceback
+
+        rospy.logerr_throttle(10.0, "error while publishing ({}): {}\n{}".format(
+            getattr(publish, "__name__", "?"), printable(repr(error), 300), traceback.format_exc(limit=4)))
+
+
 def _every(period: float):
     """A function that says True at most once per ``period`` s of wall time."""
     state = {"next": 0.0}
@@ -564,14 +588,10 @@ def main():
     due["snapshot"]()  # the first snapshot after one period
     try:
         while not rospy.is_shutdown():
-            if due["markers"]():
-                robot.publish_markers()
-            if due["map"]():
-                robot.publish_map()
-            if due["graph"]():
-                robot.publish_pose_graph()
-            if due["diag"]():
-                robot.publish_diagnostics()
+            for name, publish in (("markers", robot.publish_markers), ("map", robot.publish_map),
+                                  ("graph", robot.publish_pose_graph), ("diag", robot.publish_diagnostics)):
+                if due[name]():
+                    _guarded(publish)
             if window is not None and due["window"]():
                 with robot.lock:
                     cells = session.grid.parameters()
@@ -600,6 +620,7 @@ def main():
         pass
     finally:
         worker.join(timeout=2.0)
+        robot.count_dropped()
         if params.trajectory_file:
             write_trajectory(robot, params.trajectory_file)
         if params.save_on_shutdown and params.mode != LOCALIZATION and len(session.grid):
