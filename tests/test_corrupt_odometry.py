@@ -13,13 +13,14 @@ import pytest
 from ndt2d_mapping import se2
 from ndt2d_mapping.carmen import (CarmenLog, CarmenOdom, CarmenScan, LaserGeometry, format_flaser, format_odom,
                                   format_param, open_log, read_carmen, timestamps_usable, write_carmen)
-from ndt2d_mapping.commands import build_map, corrupt_odometry
+from ndt2d_mapping.commands import corrupt_odometry
 from ndt2d_mapping.errors import LogFormatError
 from ndt2d_mapping.mapfile import load_map
 from ndt2d_mapping.odometry_noise import BAD, MODERATE, corrupt_log, corrupt_poses
 from ndt2d_mapping.trajectory import absolute_trajectory_error, evaluate, read_tum
 
 from test_build_map import HALF, MOUNT, SCANS, laser_poses, room_log
+from test_build_map import run as run_build
 from test_carmen import flaser_line, odom_line, param_line, write_log
 
 RAW = LaserGeometry(range_max=math.inf)   # read ranges exactly as logged
@@ -129,15 +130,6 @@ def test_corrupt_log_keeps_scans_and_clock_and_makes_the_poses_drifting_odometry
     assert messages(raw) == messages(str(tmp_path / "again.log.gz")) and len(messages(raw)) == 2 + 2 * SCANS
     corrupt_log(corrected, str(tmp_path / "other.log"), str(tmp_path / "other.tum"), MODERATE, seed=4)
     assert np.abs(np.array([s.pose for s in read_scans(str(tmp_path / "other.log"))[0]]) - laser).max() > 1e-4
-
-
-def run_build(argv, capsys):
-    argv = [str(a) for a in argv]
-    if "--preset" not in argv:     # these tests check the poses are used as given
-        argv += ["--preset", "known_poses"]
-    code = build_map.main(argv)
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def test_build_map_reads_the_raw_log_both_ways_and_its_trajectory_is_the_odometry(tmp_path, capsys):

@@ -493,6 +493,15 @@ def bench_experiment() -> None:
                result.route_time, result.wall_time, result.real_time_factor))
 
 
+
+def _in_child(part: str, timeout: float) -> None:
+    """Run benchmark ``part`` in a process of its own (like the simulator node's: a rospy
+    node belongs to one master) and print what it printed."""
+    output = subprocess.run([sys.executable, "-m", "ndt2d_mapping.commands.benchmark", "--only", part],
+                            universal_newlines=True, stdout=subprocess.PIPE, timeout=timeout).stdout
+    print(output, end="")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="benchmark", description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -522,16 +531,11 @@ def main(argv=None) -> int:
     if "memory" in args.only:
         bench_memory(scans)
     if "node" in args.only:
-        # In a process of its own, like the simulator node's: a rospy node belongs to one master.
-        output = subprocess.run([sys.executable, "-m", "ndt2d_mapping.commands.benchmark", "--only", "node-child"],
-                                universal_newlines=True, stdout=subprocess.PIPE, timeout=300).stdout
-        print(output, end="")
+        _in_child("node-child", timeout=300)
     if "node-child" in args.only:
         bench_node()
     if "realtime" in args.only:
-        output = subprocess.run([sys.executable, "-m", "ndt2d_mapping.commands.benchmark", "--only", "realtime-child"],
-                                universal_newlines=True, stdout=subprocess.PIPE, timeout=400).stdout
-        print(output, end="")
+        _in_child("realtime-child", timeout=400)
     if "realtime-child" in args.only:
         bench_realtime()
     if "build" in args.only:
