@@ -21,6 +21,13 @@ Columns by ``config.cell_update``:
   from which the running sums are restored exactly;
 * ``thesis``: ix iy n fits mean_x mean_y sigma_along sigma_across beta, plus
   ``pending: [[ix, iy, x, y], ...]`` (points not yet fitted);
+* ``exact`` with ``split_mixed_cells`` (the default preset) adds ``quarters``: the
+  running sums of each cell's four quarters, which decide whether it is mixed (drawn as
+  its quarters), as base64 strings of little-endian records, one record per row of
+  ``cells`` in order (up to 4,096 a string): n of quarters 0-3 (uint32), then for each
+  quarter its mean_x, mean_y relative to the cell's corner and its cov_xx, cov_xy,
+  cov_yy about that mean (n in the denominator) (float32).  A file without them loads;
+  its cells then stay whole;
 * every mode may end with ``trajectory: [[x, y, yaw], ...]``, the laser's path while
   mapping (every 5 cm), which ``evaluate_map`` uses to know what the laser could see;
 * ``window``: as thesis, plus ``history: [[ix, iy, slot, mean_x, mean_y, sigma_along,
@@ -172,6 +179,10 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
         table = np.column_stack([index, n, mean, cov])
         body = "cells:\n" + _rows(table, 3)
         rows_written["cells"] = len(table)
+        if "quarters" in state:
+            blobs = _quarter_blobs(state["quarters"])
+            body += "quarters:\n" + "".join("- '{}'\n".format(blob) for blob in blobs)
+            rows_written["quarters"] = len(blobs)
     else:
         table = np.column_stack([index, n, state["fits"], state["mean"], state["sigma"], state["beta"]])
         body = "cells:\n" + _rows(table, 4)
@@ -453,6 +464,8 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
                                          k * cxx + n * mean_rel[:, 0] ** 2, k * cxy + n * mean_rel[:, 0] * mean_rel[:, 1],
                                          k * cyy + n * mean_rel[:, 1] ** 2])
         state["fits"] = np.zeros(len(n), dtype=np.int64)
+        if config.ndt.split_mixed_cells and doc.get("quarters") is not None:
+            state["quarters"] = _quarters_from_blobs(path, doc, n, size)
     else:
         fits = table[:, 3]
         if (fits < 0).any() or not np.array_equal(fits, np.round(fits)):
@@ -487,6 +500,63 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     trajectory = _table(path, doc, "trajectory", TRAJECTORY_COLUMNS, required=False)
     slam_state = _slam_state(path, doc, config) if version >= 2 else None
     return LoadedMap(grid, config, frame_id, dict(doc.get("statistics") or {}), trajectory, slam_state, version, path)
+
+
+_QUARTER_RECORD = np.dtype([("n", "<u4", (4,)), ("moments", "<f4", (4, 5))])
+QUARTER_CHUNK_CELLS = 4096
+
+
+def _quarter_blobs(quarters: np.ndarray) -> list:
+    """The base64 strings of ``quarters`` (C, 4, 6): n and the sums of each quarter, m
+    relative to the cell's corner (see the module docstring)."""
+    n = quarters[..., 0]
+    records = np.zeros(len(quarters), dtype=_QUARTER_RECORD)
+    # A quarter of over 4e9 points (hours of a robot standing still) does not fit: stored
+    # as 0, its cell no longer accounts for all its points and stays whole when loaded.
+    records["n"] = np.where(n < 2 ** 32, n, 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx, my = quarters[..., 1] / n, quarters[..., 2] / n
+        moments = np.stack([mx, my, quarters[..., 3] / n - mx * mx, quarters[..., 4] / n - mx * my,
+                            quarters[..., 5] / n - my * my], axis=-1)
+    records["moments"] = np.where(n[..., None] > 0, moments, 0.0)
+    return [base64.b64encode(records[i:i + QUARTER_CHUNK_CELLS].tobytes()).decode("ascii")
+            for i in range(0, len(records), QUARTER_CHUNK_CELLS)]
+
+
+def _quarters_from_blobs(path: str, doc: Dict[str, Any], n_cells: np.ndarray, size: float) -> np.ndarray:
+    """The (C, 4, 6) quarter sums of a file's ``quarters`` strings, checked against the
+    ``cells`` rows (counts ``n_cells``) they belong to."""
+    blobs = doc.get("quarters")
+    chunks = -(-len(n_cells) // QUARTER_CHUNK_CELLS)
+    if not isinstance(blobs, list) or len(blobs) != chunks:
+        raise MapFileError("{}: 'quarters' must hold {} base64 strings (one per {:,} cells)".format(
+            path, chunks, QUARTER_CHUNK_CELLS))
+    parts = []
+    for number, blob in enumerate(blobs):
+        cells = min(QUARTER_CHUNK_CELLS, len(n_cells) - number * QUARTER_CHUNK_CELLS)
+        if not isinstance(blob, str) or len(blob) != 4 * -(-cells * _QUARTER_RECORD.itemsize // 3):
+            raise MapFileError("{}: quarters row {}: not the base64 of {} cells' quarters".format(path, number + 1, cells))
+        try:
+            parts.append(np.frombuffer(base64.b64decode(blob.encode("ascii"), validate=True), dtype=_QUARTER_RECORD))
+        except (ValueError, UnicodeEncodeError):
+            raise MapFileError("{}: quarters row {}: not valid base64".format(path, number + 1)) from None
+    records = np.concatenate(parts) if parts else np.zeros(0, dtype=_QUARTER_RECORD)
+    n = records["n"].astype(float)
+    m = records["moments"].astype(float)
+    mx, my, cxx, cxy, cyy = np.moveaxis(m, -1, 0)
+    quarter = np.arange(4)
+    low_x, low_y = (quarter // 2) * size / 2, (quarter % 2) * size / 2
+    tolerance = 1e-5 * size
+    smallest = (cxx + cyy) / 2.0 - np.hypot((cxx - cyy) / 2.0, cxy)
+    bad = ~np.isfinite(m).all(axis=-1) | (n > 0) & (
+        (mx < low_x - tolerance) | (mx > low_x + size / 2 + tolerance) | (my < low_y - tolerance) |
+        (my > low_y + size / 2 + tolerance) | (smallest < -1e-9) | (np.maximum(cxx, cyy) > size * size))
+    bad = bad.any(axis=1) | (n.sum(axis=1) > n_cells)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0]) + 1
+        raise MapFileError("{}: cells row {}: its quarters are not quarters of it (outside it, not positive "
+                           "semi-definite, or more points than the cell)".format(path, row))
+    return np.stack([n, n * mx, n * my, n * (cxx + mx * mx), n * (cxy + mx * my), n * (cyy + my * my)], axis=-1)
 
 
 def _slots(path: str, index: np.ndarray, rows: np.ndarray, what: str) -> np.ndarray:

@@ -19,7 +19,7 @@ from .mapfile import atomic_write
 from .ndt import CellArrays
 
 OCCUPIED, FREE, UNKNOWN = 100, 0, -1
-_CELL_FIELDS = ("index", "n", "mean", "sigma", "beta", "covariance", "slots")
+_CELL_FIELDS = ("index", "n", "mean", "sigma", "beta", "covariance", "slots", "part")
 
 
 @dataclass

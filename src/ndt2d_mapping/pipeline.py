@@ -214,6 +214,7 @@ class ScanPipeline:
         self.pose_covariance = np.diag([1e-4, 1e-4, 1e-4])
         self.changed_cells: set = set()                        # slots to re-send as markers
         self.markers_reset = False                             # every marker must be re-sent
+        self._marker_ids: Dict[int, set] = {}                  # slot -> the marker ids sent for it
         self.map_dirty = True
         self.graph_version = -1
         self._grid_version = None
@@ -338,15 +339,37 @@ class ScanPipeline:
                 return
             rebuilds = mapper.rebuilds
             grid = mapper.grid                         # brings the grid up to date
-            if mapper.rebuilds != rebuilds or self._grid_version is None:
-                self.markers_reset = True
-                self.changed_cells.clear()
-                grid.pop_changed()
+            first = self._grid_version is None
             self._grid_version = version
-            self.changed_cells.update(grid.pop_changed().tolist())
+            if mapper.rebuilds != rebuilds or first:
+                # A new grid (new slots): delete every marker, then send all of its cells.
+                self.markers_reset = True
+                grid.pop_changed()
+                self.changed_cells = set(grid.parametrised_slots().tolist())
+            else:
+                self.changed_cells.update(grid.pop_changed().tolist())
         else:
             self.changed_cells.update(mapper.grid.pop_changed().tolist())
         self.map_dirty = True
+
+    def marker_ids(self, slots: np.ndarray, cells, reset: bool = False) -> Tuple[np.ndarray, List[int]]:
+        """(the marker id of each row of ``cells``, the ids sent before for ``slots`` that
+        they no longer use - a cell that became mixed or whole - to delete).  ``cells``:
+        the drawn ones among the changed ``slots``; ``reset``: every marker was deleted.
+        A whole cell is marker 4·slot, its quarter q 4·slot + q."""
+        if reset:
+            self._marker_ids.clear()
+        ids = 4 * np.asarray(cells.slots, dtype=np.int64) + np.maximum(cells.part, 0)
+        now: Dict[int, set] = {}
+        for slot, marker in zip(np.asarray(cells.slots).tolist(), ids.tolist()):
+            now.setdefault(slot, set()).add(marker)
+        stale: List[int] = []
+        for slot in np.asarray(slots).tolist():
+            sent = now.get(slot)
+            stale.extend(sorted(self._marker_ids.pop(slot, set()) - (sent or set())))
+            if sent:
+                self._marker_ids[slot] = sent
+        return ids, stale
 
     # ------------------------------------------------------------------ the user's pose
     def set_initial_pose(self, pose, covariance: Optional[np.ndarray] = None) -> None:

@@ -31,6 +31,16 @@ Cell parametrisation (every variant of the thesis is selectable):
 denominator.  Covariance floor: every σ used for drawing and matching is at least
 ``min_stddev`` (default 0.01 m, the laser's range noise), so collinear points (a
 perfectly straight wall) still give a drawable, invertible distribution.
+
+Mixed cells (``split_mixed_cells``, exact only; on in the default preset): one Gaussian
+cannot draw a cell whose points lie on separate objects - two chair legs, two faces of
+a thin wall - its mean falls in the empty space between them.  The grid also keeps the
+running sums of each cell's four quarters (cell_size / 2); a cell whose mean lies
+outside every quarter's 3σ ellipse (no quarter's points are near where one Gaussian
+puts the cell) is drawn as its quarters that hold at least ``min_points`` points.  A
+straight surface through a cell passes through its mean, so it stays one ellipse; a
+tightly curved one (a pillar of 0.2 m radius) may be split, its quarters then following
+the curve more closely than one Gaussian can.
 """
 from __future__ import annotations
 
@@ -63,6 +73,7 @@ class NDTConfig:
     min_points: int = 5             # points a cell needs before it is parametrised
     min_stddev: float = 0.01        # m, covariance floor on every σ
     max_extent: float = 2000.0      # m; points with |x| or |y| beyond it are refused
+    split_mixed_cells: bool = False # exact only: a cell whose points lie on separate objects is drawn as its quarters
 
     def validate(self) -> "NDTConfig":
         for name in ("cell_size", "min_stddev", "max_extent"):
@@ -87,6 +98,11 @@ class NDTConfig:
         if not (self.min_stddev > 0 and math.isfinite(self.min_stddev)):
             raise ConfigError("parameter 'min_stddev' must be > 0 m (the floor keeps every cell's covariance "
                               "invertible, e.g. for collinear points), got {!r}".format(self.min_stddev))
+        if not isinstance(self.split_mixed_cells, bool):
+            raise ConfigError("parameter 'split_mixed_cells' must be true or false, got {!r}".format(self.split_mixed_cells))
+        if self.split_mixed_cells and self.cell_update != "exact":
+            raise ConfigError("parameter 'split_mixed_cells: true' needs the running sums of 'cell_update: exact' "
+                              "(got cell_update {!r}); set split_mixed_cells false".format(self.cell_update))
         if not (self.max_extent > 0):
             raise ConfigError("parameter 'max_extent' must be positive, got {!r}".format(self.max_extent))
         if self.max_extent / self.cell_size >= MAX_CELL_INDEX:
@@ -282,7 +298,10 @@ class CellArrays:
 
     ``index`` (M, 2) int cell indices (ix, iy); ``n`` (M,) points seen; ``mean`` (M, 2)
     m; ``sigma`` (M, 2) σ along and across β, floored; ``beta`` (M,) rad in (−π/2, π/2];
-    ``covariance`` (M, 2, 2) m², floored; ``slots`` (M,) internal slot numbers."""
+    ``covariance`` (M, 2, 2) m², floored; ``slots`` (M,) internal slot numbers;
+    ``part`` (M,) −1 for a whole cell, 0–3 for one quarter of a mixed cell
+    (``split_mixed_cells``: quarter 2·(x in the upper half) + (y in the upper half); a
+    quarter keeps its cell's ``index`` and slot, so a cell may have up to four rows)."""
 
     index: np.ndarray
     n: np.ndarray
@@ -291,6 +310,16 @@ class CellArrays:
     beta: np.ndarray
     covariance: np.ndarray
     slots: np.ndarray
+    part: Optional[np.ndarray] = None
+
+    def __post_init__(self):
+        if self.part is None:
+            self.part = np.full(len(self.n), -1, dtype=np.int8)
+
+    @property
+    def split(self) -> int:
+        """Number of cells drawn as their quarters."""
+        return len(np.unique(self.slots[self.part >= 0])) if len(self.part) else 0
 
     def __len__(self) -> int:
         return len(self.n)

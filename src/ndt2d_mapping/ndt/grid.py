@@ -19,6 +19,9 @@ _SHIFT = 21
 _MASK = (1 << _SHIFT) - 1
 _KEY_WEIGHTS = np.array([float(1 << _SHIFT), 1.0])
 _KEY_BASE = float((_OFFSET << _SHIFT) + _OFFSET)
+# split_mixed_cells: a cell is mixed when its mean lies farther than 3 sigma (squared
+# Mahalanobis distance 9) from every quarter's distribution.
+MIXED_MAHALANOBIS2 = 9.0
 
 
 
@@ -43,6 +46,8 @@ class NDTGrid:
             self._terms = np.ones((0, 6))                      # per-point terms, reused scan to scan
             size = config.cell_size
             self._unscale = np.array([1.0, size, size, size * size, size * size, size * size])
+            if config.split_mixed_cells:                       # n and the sums of each quarter
+                self._quarters = np.zeros((capacity, 4, 6))
         else:
             self._mean = np.zeros((capacity, 2))
             self._sigma = np.zeros((capacity, 2))
@@ -79,7 +84,8 @@ class NDTGrid:
             out[:capacity] = a
             return out
 
-        for name in ("_keys", "_n_seen", "_changed", "_fits", "_sums", "_mean", "_sigma", "_beta", "_history"):
+        for name in ("_keys", "_n_seen", "_changed", "_fits", "_sums", "_quarters", "_mean", "_sigma", "_beta",
+                     "_history"):
             if hasattr(self, name):
                 setattr(self, name, grown(getattr(self, name)))
 
@@ -149,6 +155,11 @@ class NDTGrid:
         floored = np.floor(scaled)
         keys = (floored @ _KEY_WEIGHTS + _KEY_BASE).astype(np.int64)
         count = len(keys)
+        split = self.config.split_mixed_cells
+        exact = self.config.cell_update == "exact"
+        rel = scaled - floored if exact else None     # within the cell, in cell units (0..1)
+        if split:   # runs of (cell, quarter): key * 4 + quarter
+            keys = keys * 4 + (2 * (rel[:, 0] >= 0.5) + (rel[:, 1] >= 0.5))
         # A scan visits cells in runs (neighbouring beams hit the same cell): sum over each
         # run in scan order, then merge the runs of one cell - less work than sorting points.
         change = np.empty(count, dtype=bool)
@@ -162,10 +173,18 @@ class NDTGrid:
         first[0] = True
         np.not_equal(sorted_run_keys[1:], sorted_run_keys[:-1], out=first[1:])
         cell_starts = np.flatnonzero(first)
-        slots = self._slots_for(sorted_run_keys[cell_starts])
         merged = len(cell_starts) < len(run_keys)
-        if self.config.cell_update == "exact":
-            rel = scaled - floored               # within the cell, in cell units (0..1)
+        if split:   # the (cell, quarter) groups, then the cells they belong to
+            group_keys = sorted_run_keys[cell_starts]
+            cell_keys = group_keys >> 2
+            new_cell = np.empty(len(cell_keys), dtype=bool)
+            new_cell[0] = True
+            np.not_equal(cell_keys[1:], cell_keys[:-1], out=new_cell[1:])
+            quarter_starts = np.flatnonzero(new_cell)
+            slots = self._slots_for(cell_keys[quarter_starts])
+        else:
+            slots = self._slots_for(sorted_run_keys[cell_starts])
+        if exact:
             if len(self._terms) < count:         # a reusable buffer whose first column is 1
                 self._terms = np.ones((max(count, 2 * len(self._terms)), 6))
             terms = self._terms[:count]
@@ -177,6 +196,11 @@ class NDTGrid:
             if merged:
                 sums = np.add.reduceat(sums, cell_starts, axis=0)
             sums *= self._unscale                # back to m, m²
+            if split:
+                self._quarters[np.repeat(slots, np.diff(quarter_starts, append=len(group_keys))),
+                               group_keys & 3] += sums
+                if len(quarter_starts) < len(group_keys):
+                    sums = np.add.reduceat(sums, quarter_starts, axis=0)
             self._n_seen[slots] += sums[:, 0].astype(np.int64)
             self._sums[slots] += sums[:, 1:]
             self._changed[slots] = True          # (readers skip cells below min_points)
@@ -294,8 +318,58 @@ class NDTGrid:
         else:
             mean, sigma, beta = self._mean[slots], self._sigma[slots].copy(), self._beta[slots]
         sigma = np.maximum(sigma, cfg.min_stddev)
-        return CellArrays(index, self._n_seen[slots].copy(), mean, sigma, beta,
-                          covariance_from_axes(sigma[:, 0], sigma[:, 1], beta), slots)
+        cells = CellArrays(index, self._n_seen[slots].copy(), mean, sigma, beta,
+                           covariance_from_axes(sigma[:, 0], sigma[:, 1], beta), slots)
+        return self._split_mixed(cells) if cfg.split_mixed_cells and len(cells) else cells
+
+    def quarter_parameters(self, slots: np.ndarray):
+        """(n (S, 4), mean (S, 4, 2), sigma (S, 4, 2) floored, beta (S, 4)) of the quarters
+        of ``slots`` (split_mixed_cells; NaN where a quarter holds fewer than 2 points)."""
+        cfg = self.config
+        q = self._quarters[slots]
+        n = q[..., 0]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mx, my = q[..., 1] / n, q[..., 2] / n
+            cxx = (q[..., 3] - n * mx * mx) / (n - 1)
+            cxy = (q[..., 4] - n * mx * my) / (n - 1)
+            cyy = (q[..., 5] - n * my * my) / (n - 1)
+        beta = sym2_eig(cxx, cxy, cyy)[2]
+        along, across = stddevs_along(cxx, cxy, cyy, beta)
+        keys = self._keys[slots]
+        origin = np.column_stack([(keys >> _SHIFT) - _OFFSET, (keys & _MASK) - _OFFSET]) * cfg.cell_size
+        mean = origin[:, None, :] + np.stack([mx, my], axis=-1)
+        sigma = np.maximum(np.stack([along, across], axis=-1), cfg.min_stddev)
+        return n, mean, sigma, beta
+
+    def _split_mixed(self, cells: CellArrays) -> CellArrays:
+        """``cells`` with every mixed cell (its mean outside the 3σ ellipse of each of its
+        quarters holding ``min_points``; see :mod:`ndt2d_mapping.ndt.cells`) replaced by
+        those quarters.  A cell whose quarters do not hold all its points (continued from
+        a map file without them) stays whole."""
+        n, mean, sigma, beta = self.quarter_parameters(cells.slots)
+        drawable = n >= self.config.min_points
+        d = cells.mean[:, None, :] - mean
+        c, s = np.cos(beta), np.sin(beta)
+        with np.errstate(invalid="ignore"):
+            m2 = ((c * d[..., 0] + s * d[..., 1]) / sigma[..., 0]) ** 2 + \
+                ((-s * d[..., 0] + c * d[..., 1]) / sigma[..., 1]) ** 2
+        m2 = np.where(drawable, m2, np.inf)
+        complete = n.sum(axis=1) == cells.n
+        mixed = complete & (drawable.sum(axis=1) >= 2) & (m2.min(axis=1) > MIXED_MAHALANOBIS2)
+        if not mixed.any():
+            return cells
+        whole = ~mixed
+        row, part = np.nonzero(drawable & mixed[:, None])
+        qsigma = sigma[row, part]
+        qbeta = beta[row, part]
+
+        def joined(a, b):
+            return np.concatenate([a[whole], b])
+
+        return CellArrays(joined(cells.index, cells.index[row]), joined(cells.n, n[row, part].astype(np.int64)),
+                          joined(cells.mean, mean[row, part]), joined(cells.sigma, qsigma), joined(cells.beta, qbeta),
+                          joined(cells.covariance, covariance_from_axes(qsigma[:, 0], qsigma[:, 1], qbeta)),
+                          joined(cells.slots, cells.slots[row]), joined(cells.part, part.astype(np.int8)))
 
     def pop_changed(self) -> np.ndarray:
         """Slots whose drawn parameters changed since the last call."""
@@ -322,17 +396,27 @@ class NDTGrid:
 
     def nbytes(self) -> int:
         """Bytes of the map's state for its cells (what a compact file stores): the key,
-        n and the mode's parameters per cell, plus pending points."""
+        n and the mode's parameters per cell, plus pending points; a mixed cell adds n
+        and the sums of each quarter it is drawn as (48 bytes).  The quarter sums every
+        cell keeps to decide whether it is mixed (192 bytes a cell, see
+        :meth:`bookkeeping_nbytes`) are not counted: like a SLAM map's keyframes, they
+        are what continuing the map needs, not the map."""
         c = self._count
         total = self._keys[:c].nbytes + self._n_seen[:c].nbytes
         if self.config.cell_update == "exact":
             total += self._sums[:c].nbytes
+            if self.config.split_mixed_cells and c:
+                total += 48 * int(np.count_nonzero(self.parameters().part >= 0))
         else:
             total += self._mean[:c].nbytes + self._sigma[:c].nbytes + self._beta[:c].nbytes
             total += self._fits[:c].nbytes + self._pending.nbytes + self._pending_slot.nbytes
             if self.config.cell_update == "window":
                 total += self._history[:c].nbytes
         return int(total)
+
+    def bookkeeping_nbytes(self) -> int:
+        """Bytes of the quarter sums kept to find mixed cells (0 without split_mixed_cells)."""
+        return int(self._quarters[:self._count].nbytes) if self.config.split_mixed_cells else 0
 
     # ------------------------------------------------------------------ state (map files)
     def state(self) -> Dict[str, np.ndarray]:
@@ -341,6 +425,8 @@ class NDTGrid:
         out = {"index": self.cell_indices(), "n_seen": self._n_seen[:c].copy(), "fits": self._fits[:c].copy()}
         if self.config.cell_update == "exact":
             out["sums"] = self._sums[:c].copy()
+            if self.config.split_mixed_cells:
+                out["quarters"] = self._quarters[:c].copy()
         else:
             out.update(mean=self._mean[:c].copy(), sigma=self._sigma[:c].copy(), beta=self._beta[:c].copy(),
                        pending=self._pending.copy(), pending_slot=self._pending_slot.copy())
@@ -365,6 +451,8 @@ class NDTGrid:
         grid._fits[:c] = state["fits"]
         if config.cell_update == "exact":
             grid._sums[:c] = state["sums"]
+            if config.split_mixed_cells and "quarters" in state:
+                grid._quarters[:c] = state["quarters"]
         else:
             grid._mean[:c], grid._sigma[:c], grid._beta[:c] = state["mean"], state["sigma"], state["beta"]
             grid._pending = np.asarray(state["pending"], dtype=float).reshape(-1, 2)

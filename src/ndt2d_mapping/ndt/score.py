@@ -26,14 +26,20 @@ from .cells import CellArrays
 
 class CellLookup:
     """Finds, for points, the cells around them (3×3 neighbourhood) and their Mahalanobis
-    distances, with one sorted-key search per neighbour offset (vectorised)."""
+    distances, with one sorted-key search per neighbour offset (vectorised).  A mixed
+    cell's quarters share its index: rows with the same index go to separate layers
+    (the first row of each index, the second, ...), each searched the same way."""
 
     def __init__(self, cells: CellArrays, cell_size: float):
         self.cells = cells
         self.cell_size = cell_size
         keys = self._keys(cells.index)
-        order = np.argsort(keys)
-        self.keys, self.order = keys[order], order
+        order = np.argsort(keys, kind="stable")
+        keys = keys[order]
+        first = np.ones(len(keys), dtype=bool)
+        first[1:] = keys[1:] != keys[:-1]
+        rank = np.arange(len(keys)) - np.maximum.accumulate(np.where(first, np.arange(len(keys)), 0))
+        self.layers = [(keys[rank == r], order[rank == r]) for r in range(int(rank.max(initial=0)) + 1)]
         self.inverse = np.linalg.inv(cells.covariance) if len(cells) else np.zeros((0, 2, 2))
 
     @staticmethod
@@ -45,21 +51,22 @@ class CellLookup:
         its 3×3 neighbourhood (inf where there is none)."""
         points = np.asarray(points, dtype=float).reshape(-1, 2)
         best = np.full(len(points), np.inf)
-        if not len(self.keys) or not len(points):
+        if not len(self.cells) or not len(points):
             return best
         base = np.floor(points / self.cell_size).astype(np.int64)
-        for ox in (-1, 0, 1):
-            for oy in (-1, 0, 1):
-                keys = self._keys(base + (ox, oy))
-                pos = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-                found = self.keys[pos] == keys
-                if not found.any():
-                    continue
-                slot = self.order[pos[found]]
-                d = points[found] - self.cells.mean[slot]
-                inv = self.inverse[slot]
-                m2 = inv[:, 0, 0] * d[:, 0] ** 2 + 2 * inv[:, 0, 1] * d[:, 0] * d[:, 1] + inv[:, 1, 1] * d[:, 1] ** 2
-                best[found] = np.minimum(best[found], m2)
+        for layer_keys, layer_order in self.layers:
+            for ox in (-1, 0, 1):
+                for oy in (-1, 0, 1):
+                    keys = self._keys(base + (ox, oy))
+                    pos = np.minimum(np.searchsorted(layer_keys, keys), len(layer_keys) - 1)
+                    found = layer_keys[pos] == keys
+                    if not found.any():
+                        continue
+                    slot = layer_order[pos[found]]
+                    d = points[found] - self.cells.mean[slot]
+                    inv = self.inverse[slot]
+                    m2 = inv[:, 0, 0] * d[:, 0] ** 2 + 2 * inv[:, 0, 1] * d[:, 0] * d[:, 1] + inv[:, 1, 1] * d[:, 1] ** 2
+                    best[found] = np.minimum(best[found], m2)
         return best
 
 

@@ -205,26 +205,33 @@ def pose_from_pose_with_covariance(msg) -> Tuple[np.ndarray, np.ndarray]:
     return pose, covariance
 
 
-def ellipse_markers(cells, k: float, frame_id: str, stamp_time, delete_all: bool = False):
-    """visualization_msgs/MarkerArray: a flat cylinder per cell (its k·σ ellipse, id = the
-    cell's slot); first a DELETEALL when the map was rebuilt (the slots changed)."""
+def ellipse_markers(cells, k: float, frame_id: str, stamp_time, ids, stale=(), delete_all: bool = False):
+    """visualization_msgs/MarkerArray: a flat cylinder per row of ``cells`` (its k·σ
+    ellipse, marker ``ids[i]``: see :meth:`Pipeline.marker_ids`); first a DELETEALL when
+    the map was rebuilt (the slots changed), and a DELETE for each id in ``stale``."""
     from visualization_msgs.msg import Marker, MarkerArray
 
     array = MarkerArray()
+
+    def removal(action, marker_id=0):
+        m = Marker()
+        m.header.frame_id = frame_id
+        m.header.stamp = stamp_time
+        m.ns = "ndt_cells"
+        m.id = int(marker_id)
+        m.action = action
+        return m
+
     if delete_all:
-        clear = Marker()
-        clear.header.frame_id = frame_id
-        clear.header.stamp = stamp_time
-        clear.ns = "ndt_cells"
-        clear.action = Marker.DELETEALL
-        array.markers.append(clear)
+        array.markers.append(removal(Marker.DELETEALL))
+    array.markers.extend(removal(Marker.DELETE, marker_id) for marker_id in stale)
     offsets, widths, heights, angles = cells.ellipses(k)
     for i in range(len(cells)):
         m = Marker()
         m.header.frame_id = frame_id
         m.header.stamp = stamp_time
         m.ns = "ndt_cells"
-        m.id = int(cells.slots[i])
+        m.id = int(ids[i])
         m.type = Marker.CYLINDER
         m.action = Marker.ADD
         m.pose.position.x, m.pose.position.y = float(offsets[i, 0]), float(offsets[i, 1])

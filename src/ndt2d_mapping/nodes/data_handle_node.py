@@ -288,8 +288,9 @@ class Robot:
             grid = self.session.grid
             drawn = slots[np.isin(slots, grid.parametrised_slots())]
             cells = grid.parameters(drawn)
+            ids, stale = pipeline.marker_ids(slots, cells, reset)
         array = conversions.ellipse_markers(cells, self.config.ellipse_sigma, self.params.map_frame, rospy.Time.now(),
-                                            delete_all=reset)
+                                            ids, stale, delete_all=reset)
         self.markers_pub.publish(array)
 
     def publish_pose_graph(self):
