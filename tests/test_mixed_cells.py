@@ -13,7 +13,7 @@ import yaml
 from ndt2d_mapping.errors import ConfigError, MapFileError
 from ndt2d_mapping.mapfile import load_map, save_map
 from ndt2d_mapping.mapping import load_preset
-from ndt2d_mapping.ndt import CellArrays, NDTConfig, NDTGrid
+from ndt2d_mapping.ndt import NDTConfig, NDTGrid
 from ndt2d_mapping.ndt.score import CellLookup
 
 SPLIT = NDTConfig(split_mixed_cells=True)
@@ -116,6 +116,20 @@ def test_a_single_surface_stays_one_ellipse(surface):
     assert cells.split == 0 and (cells.part == -1).all()
     plain = grid_of(points, NDTConfig()).parameters()
     np.testing.assert_allclose(cells.mean, plain.mean, atol=1e-12)
+
+
+def test_a_corner_is_drawn_as_its_two_walls():
+    """An L-shaped corner: one Gaussian is a wide blob whose mean lies 10 cm from both
+    walls; the quarters are thin pieces on them (4 times thinner than the whole)."""
+    rng = np.random.default_rng(4)
+    points = np.vstack([wall(rng, (0.0, 0.075), (0.425, 0.075), n=600), wall(rng, (0.425, 0.075), (0.425, 0.5), n=600)])
+    distance = lambda mean: np.minimum(np.abs(mean[:, 1] - 0.075), np.abs(mean[:, 0] - 0.425))   # noqa: E731
+    whole = grid_of(points, NDTConfig()).parameters()
+    assert distance(whole.mean)[0] > 0.09 and whole.sigma[0, 1] > 0.08
+    cells = grid_of(points).parameters()
+    assert cells.split == 1 and sorted(cells.part.tolist()) == [0, 2, 3]    # quarter 1 holds no wall
+    assert (distance(cells.mean) < 0.05).all()
+    assert (distance(cells.mean)[cells.sigma[:, 1] < 0.02] < 0.01).sum() >= 2    # the straight pieces lie on their wall
 
 
 def test_a_thin_pillar_is_drawn_closer_to_its_surface():

@@ -35,10 +35,11 @@ min_points: 5
 min_stddev: 0.01
 # Points with |x| or |y| beyond this [m] are refused, so garbage cannot exhaust memory.
 max_extent: 2000.0
-# A cell whose points lie on separate objects (two chair legs, two faces of a thin
-# wall) has its one Gaussian's mean in the empty space between them: true draws such a
-# "mixed" cell - its mean outside the 3-sigma ellipse of each of its quarters - as its
-# quarters (0.25 m) instead.  Needs cell_update exact (README, "Mixed cells").
+# A cell whose points lie on separate objects (two chair legs) or on a corner has its
+# one Gaussian's mean in the empty space between them: true draws such a "mixed" cell -
+# its mean outside the 3-sigma ellipse of each of its quarters, or over 3 times as thick
+# across as its quarters - as its quarters (0.25 m) instead.  Needs cell_update exact
+# (README, "Mixed cells").
 split_mixed_cells: true
 
 # ---------------------------------------------------------------- pipeline

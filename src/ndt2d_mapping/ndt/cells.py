@@ -33,11 +33,13 @@ denominator.  Covariance floor: every σ used for drawing and matching is at lea
 perfectly straight wall) still give a drawable, invertible distribution.
 
 Mixed cells (``split_mixed_cells``, exact only; on in the default preset): one Gaussian
-cannot draw a cell whose points lie on separate objects - two chair legs, two faces of
-a thin wall - its mean falls in the empty space between them.  The grid also keeps the
-running sums of each cell's four quarters (cell_size / 2); a cell whose mean lies
-outside every quarter's 3σ ellipse (no quarter's points are near where one Gaussian
-puts the cell) is drawn as its quarters that hold at least ``min_points`` points.  A
+cannot draw a cell whose points lie on separate objects - two chair legs - or on a
+corner: its mean falls in the empty space between them, its ellipse is a wide blob.
+The grid also keeps the running sums of each cell's four quarters (cell_size / 2); a
+cell whose mean lies outside every quarter's 3σ ellipse (no quarter's points are near
+where one Gaussian puts the cell), or that is over 3 times as thick across as its
+quarters on average (and thicker than 3·min_stddev: a corner), is drawn as its
+quarters that hold at least ``min_points`` points.  A
 straight surface through a cell passes through its mean, so it stays one ellipse; a
 tightly curved one (a pillar of 0.2 m radius) may be split, its quarters then following
 the curve more closely than one Gaussian can.
@@ -73,7 +75,7 @@ class NDTConfig:
     min_points: int = 5             # points a cell needs before it is parametrised
     min_stddev: float = 0.01        # m, covariance floor on every σ
     max_extent: float = 2000.0      # m; points with |x| or |y| beyond it are refused
-    split_mixed_cells: bool = False # exact only: a cell whose points lie on separate objects is drawn as its quarters
+    split_mixed_cells: bool = False # exact only: a cell on separate objects or a corner is drawn as its quarters
 
     def validate(self) -> "NDTConfig":
         for name in ("cell_size", "min_stddev", "max_extent"):

@@ -20,8 +20,11 @@ _MASK = (1 << _SHIFT) - 1
 _KEY_WEIGHTS = np.array([float(1 << _SHIFT), 1.0])
 _KEY_BASE = float((_OFFSET << _SHIFT) + _OFFSET)
 # split_mixed_cells: a cell is mixed when its mean lies farther than 3 sigma (squared
-# Mahalanobis distance 9) from every quarter's distribution.
+# Mahalanobis distance 9) from every quarter's distribution (separate objects), or when
+# it is over 3 times as thick across as its quarters on average and thicker than 3
+# min_stddev (a corner: two straight pieces that one Gaussian draws as a wide blob).
 MIXED_MAHALANOBIS2 = 9.0
+MIXED_THICKNESS_RATIO = 3.0
 
 
 
@@ -343,8 +346,8 @@ class NDTGrid:
 
     def _split_mixed(self, cells: CellArrays) -> CellArrays:
         """``cells`` with every mixed cell (its mean outside the 3σ ellipse of each of its
-        quarters holding ``min_points``; see :mod:`ndt2d_mapping.ndt.cells`) replaced by
-        those quarters.  A cell whose quarters do not hold all its points (continued from
+        quarters holding ``min_points``, or a corner: see :data:`MIXED_THICKNESS_RATIO`
+        and :mod:`ndt2d_mapping.ndt.cells`) replaced by those quarters.  A cell whose quarters do not hold all its points (continued from
         a map file without them) stays whole."""
         n, mean, sigma, beta = self.quarter_parameters(cells.slots)
         drawable = n >= self.config.min_points
@@ -354,8 +357,13 @@ class NDTGrid:
             m2 = ((c * d[..., 0] + s * d[..., 1]) / sigma[..., 0]) ** 2 + \
                 ((-s * d[..., 0] + c * d[..., 1]) / sigma[..., 1]) ** 2
         m2 = np.where(drawable, m2, np.inf)
+        weight = np.where(drawable, n, 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            parts_across = (np.where(drawable, sigma[..., 1], 0.0) * weight).sum(axis=1) / weight.sum(axis=1)
+        across = cells.sigma[:, 1]
+        thick = (across > MIXED_THICKNESS_RATIO * parts_across) & (across > 3 * self.config.min_stddev)
         complete = n.sum(axis=1) == cells.n
-        mixed = complete & (drawable.sum(axis=1) >= 2) & (m2.min(axis=1) > MIXED_MAHALANOBIS2)
+        mixed = complete & (drawable.sum(axis=1) >= 2) & ((m2.min(axis=1) > MIXED_MAHALANOBIS2) | thick)
         if not mixed.any():
             return cells
         whole = ~mixed
