@@ -142,3 +142,24 @@ def test_the_watchdog_counts_the_moving_commands_it_stops():
         sim.run(1.0)                        # a stop that expires is no event
         drive(sim, 0.3, 0.2, 1.0)           # repeated at 10 Hz, then a zero command
         assert sim.command_timeouts == 1
+
+
+@pytest.mark.parametrize("before, slide", [("spawned", 1e-5), ("after_driving", 2e-4)])
+def test_a_stopped_robot_stands_still(before, slide):
+    """Under a zero command the wheels are held: PyBullet's velocity motor alone let them
+    creep (0.0023 / 0.0008 rad/s: in 5 s the robot moved 0.4 mm and turned 0.06 deg), and
+    with noisy odometry that creep's travel moved the odometry's heading before the first
+    scan.  What is left after driving is the contacts' slide (friction anchors hold only
+    contacts made while stopped): 0.09 mm in 5 s."""
+    noisy = replace(exact_config(), ideal_odometry=False, odometry_level="realistic")
+    with Simulation(box_room(8, 8), robot_urdf(), noisy, spawn=(0.0, 0.0, 0.3)) as sim:
+        if before == "after_driving":
+            drive(sim, 0.6, 0.8, 1.5)          # then an abrupt stop
+        sim.run(0.5)                           # settled on its wheels
+        pose, odometry, wheels = sim.true_pose(), sim.odometry().pose, sim.wheel_states()[0]
+        sim.run(5.0)
+        after = sim.true_pose()
+        assert math.hypot(after[0] - pose[0], after[1] - pose[1]) < slide
+        assert abs(math.degrees(yaw_change(pose[2], after[2]))) < 0.003
+        assert np.abs(sim.wheel_states()[0] - wheels).max() < 1e-4
+        assert sim.odometry().pose == pytest.approx(odometry, abs=1e-6)

@@ -341,6 +341,10 @@ class Simulation(PyBulletClient):
         self._command_time = -math.inf
         self.command_timeouts = 0         # moving commands stopped by the cmd_timeout watchdog
         self._velocity = (0.0, 0.0)       # ramped (v, ω) being executed
+        self._held_wheels = None          # wheel angles held while stopped (None: driving)
+        # The motors hold the wheels at the reset angles from the first step (a motor left
+        # holding the old angles would spin them back there).
+        self._control(0.0)
         self._odom_pose = tuple(float(v) for v in self.spawn)
         self._odom_twist = (0.0, 0.0)
         self._odom_time = self.time
@@ -424,12 +428,35 @@ class Simulation(PyBulletClient):
         self._velocity = (v + dv, w + dw)
         v, w = self._velocity
         g = self.geometry
+        torque = min(drive.wheel_torque, g.wheel_effort_limit) if g.wheel_effort_limit > 0 else drive.wheel_torque
+        if v == 0.0 and w == 0.0:
+            # Stopped: hold the wheels where they are, as a motor controller with integral
+            # action does.  PyBullet's velocity motor has none: under a zero target the
+            # wheels crept at 0.0023 and 0.0008 rad/s, the robot forward 0.08 mm/s and
+            # round 0.012 deg/s, and the odometry noise that travel brings (0.03 deg of
+            # heading before the demo's first scan) became the map frame's error.
+            # Friction anchors (positional friction correction) while stopped: without them
+            # the robot slid on its held wheels, up to 0.09 mm/s and 0.005 deg/s (Bullet's
+            # velocity-level friction lets contacts drift); off again while driving.
+            if self._held_wheels is None:
+                self._held_wheels = list(self.wheel_states()[0])
+                self._p.setJointMotorControlArray(self._robot, self._wheels, self._p.POSITION_CONTROL,
+                                                  targetPositions=self._held_wheels, targetVelocities=[0.0, 0.0],
+                                                  forces=[torque, torque], physicsClientId=self._client)
+                self._friction_anchors(True)
+            return
+        if self._held_wheels is not None:
+            self._held_wheels = None
+            self._friction_anchors(False)
         half = g.wheel_separation / 2.0
         speeds = [(v - w * half) / g.wheel_radius, (v + w * half) / g.wheel_radius]
-        torque = min(drive.wheel_torque, g.wheel_effort_limit) if g.wheel_effort_limit > 0 else drive.wheel_torque
         self._p.setJointMotorControlArray(self._robot, self._wheels, self._p.VELOCITY_CONTROL,
                                           targetVelocities=speeds, forces=[torque, torque],
                                           physicsClientId=self._client)
+
+    def _friction_anchors(self, on: bool) -> None:
+        for wheel in self._wheels:
+            self._p.changeDynamics(self._robot, wheel, frictionAnchor=int(on), physicsClientId=self._client)
 
     # ------------------------------------------------------------------ odometry
     def _update_odometry(self) -> Odometry:
