@@ -5,6 +5,7 @@ import re
 
 import numpy as np
 import pytest
+import yaml
 
 from helpers import furnished_room
 from ndt2d_mapping import se2
@@ -189,7 +190,7 @@ def test_the_largest_map_the_mapper_can_hold_is_within_the_file_limits(tmp_path,
     """Per row of each table of a real SLAM map file, times the mapper's limits: the
     separators (commas, colons, line ends) and bytes stay within what loading accepts,
     so a map that was mapped can always be saved and loaded back."""
-    from ndt2d_mapping import validation as v
+    from ndt2d_mapping import mapfile, validation as v
 
     truth, odometry = route
     session = slam_session(truth, odometry)
@@ -218,7 +219,11 @@ def test_the_largest_map_the_mapper_can_hold_is_within_the_file_limits(tmp_path,
     tables = (v.MAX_CELLS * max(widest[b"cells"], 125) + v.MAX_KEYFRAMES * widest[b"keyframes"] +
               edges * widest[b"edges"] + v.MAX_FILE_TRAJECTORY_ROWS * widest[b"trajectory"])
     assert tables <= v.MAX_MAP_FILE_BYTES
-    assert (v.MAX_KEYFRAME_BYTES * 4) // 3 + 6 * v.MAX_KEYFRAMES <= v.MAX_MAP_BLOB_BYTES
+    # Base64 lines: the keyframes' points and every cell's quarters (split_mixed_cells).
+    assert "quarters" in yaml.safe_load(open(path))
+    quarter_lines = -(-v.MAX_CELLS // mapfile.QUARTER_CHUNK_CELLS)
+    quarters = 4 * -(-v.MAX_CELLS * mapfile._QUARTER_RECORD.itemsize // 3) + 6 * quarter_lines
+    assert (v.MAX_KEYFRAME_BYTES * 4) // 3 + 6 * v.MAX_KEYFRAMES + quarters <= v.MAX_MAP_BLOB_BYTES
 
 
 def test_a_file_of_too_many_values_is_refused_before_parsing(tmp_path):

@@ -3,7 +3,7 @@
 ROS (roslaunch demo.launch); then maps/<world>.yaml and .png and a short summary.
 
     python tools/demo.py [--world willow_garage] [--preset default] [--odometry encoders|world]
-                         [--odometry-noise ideal|low|realistic|bad]
+                         [--odometry-noise ideal|low|realistic|bad] [--record-bag FILE]
 """
 import argparse
 import importlib
@@ -44,6 +44,9 @@ def main() -> int:
     p.add_argument("--odometry-noise", choices=("ideal", "low", "realistic", "bad"), default="realistic",
                    help="the wheel odometry's error (README, 'Odometry levels'; default: %(default)s)")
     p.add_argument("--real-time-factor", type=float, help="the simulator's speed (default: demo.launch's)")
+    p.add_argument("--record-bag", metavar="FILE",
+                   help="also record /laser, /odom, /tf, /tf_static and /ground_truth/odom to FILE, to replay with "
+                        "build_map (demo.launch record_bag)")
     p.add_argument("--timeout", type=float, default=1200.0, help="seconds before giving up (default: %(default)s)")
     p.add_argument("--verbose", action="store_true", help="show all of roslaunch's output")
     args = p.parse_args()
@@ -59,6 +62,8 @@ def main() -> int:
                "save_path:=" + target, "trajectory_file:=" + estimate, "truth_file:=" + truth]
     if args.real_time_factor is not None:
         command.append("real_time_factor:={:g}".format(args.real_time_factor))
+    if args.record_bag:
+        command.append("record_bag:=" + os.path.abspath(args.record_bag))
     print("$ " + " ".join(command), flush=True)
     started = time.monotonic()
     before = os.stat(target).st_mtime if os.path.exists(target) else None

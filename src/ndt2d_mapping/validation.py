@@ -31,11 +31,11 @@ MAX_LINE_BYTES = 4 << 20          # characters of one CARMEN log line (100,000 b
 MAX_MESSAGE_BYTES = 16 << 20      # bytes of one message read from a bag
 MAX_CHUNK_BYTES = 256 << 20       # bytes of one (decompressed) bag chunk
 MAX_POSE_SAMPLES = 2_000_000      # transforms / odometry messages kept from one bag
-# A map file's limits, so that whatever the mapper holds can be saved, and loading any
-# file within them stays under 1 GB of memory (measured: rows of numbers take ≈ 28 bytes
-# of memory per byte while parsing, base64 keyframe points ≈ 4):
+# A map file's limits, so that whatever the mapper holds can be saved, and loading stays
+# bounded (measured: rows of numbers take ≈ 28 bytes of memory per byte while parsing,
+# base64 lines ≈ 4; the largest file the mapper can write, 105 MB, peaks at 968 MB):
 MAX_MAP_FILE_BYTES = 32 << 20     # bytes of a map file besides its base64 keyframe points
-MAX_MAP_BLOB_BYTES = 64 << 20     # bytes of its base64 keyframe points (one line each)
+MAX_MAP_BLOB_BYTES = 80 << 20     # bytes of its base64 lines: keyframe points (one line each) and cell quarters
 MAX_YAML_DEPTH = 16               # nesting of a map file (it needs 3)
 MAX_YAML_SEPARATORS = 1_800_000   # commas, colons and line ends of a map file: a bound on its
                                   # scalars (the largest map the mapper can write has 1.6 million)
