@@ -42,3 +42,106 @@ def test_from_odometry_applies_the_mounting():
     # Facing +y, the laser 0.2 m ahead of the base is 0.2 m further in y.
     np.testing.assert_allclose(poses[0, :2] - base[0, :2], (0.0, 0.2), atol=1e-12)
     np.testing.assert_array_equal(laser_poses.mounted(base, (0.0, 0.0, 0.0)), base)
+
+
+# ---------------------------------------------------------------- de-skewing with smoothed motion
+def true_motion(t):
+    """A robot speeding up along x and into a turn: 0.5 m/s + 1 m/s², 0.2 rad/s + 3 rad/s²
+    (the drive's limits), from t = 5 s."""
+    s = t - 5.0
+    yaw = 0.2 * s + 1.5 * s * s
+    return np.column_stack([0.5 * s + 0.5 * s * s, 0.05 * s * s, yaw])
+
+
+def sweep_motion(poses):
+    """The motion over the sweep: last ray's pose in the first ray's frame."""
+    return se2.between(poses[0], poses[-1])
+
+
+def odometry(times, noise, rng):
+    """Odometry of true_motion at ``times`` with a random walk of ``noise`` (per sample)
+    on x, y and heading."""
+    return true_motion(times) + np.cumsum(rng.normal(0.0, noise, (len(times), 3)), axis=0) * [1.0, 1.0, 1.0]
+
+
+def test_smoothing_keeps_a_smooth_accelerating_motion():
+    """No noise: the linear fits around the three sample times lose nothing that matters
+    (a constant acceleration shifts each fit by the same amount, which cancels in the
+    motion from the first ray)."""
+    times = np.arange(4.0, 6.0, 0.02)
+    history = PoseHistory(max_age=1e9)
+    for t, pose in zip(times, true_motion(times)):
+        history.append(t, tuple(pose))
+    scan = sweep(beams=720, time_increment=0.1 / 720)
+    raw = laser_poses.from_odometry(scan, history, (0.0, 0.0, 0.0))
+    smooth = laser_poses.from_odometry(scan, history, (0.0, 0.0, 0.0), window=0.3)
+    np.testing.assert_allclose(smooth[0], raw[0], atol=1e-12)        # the first ray keeps the odometry's pose
+    exact = sweep_motion(true_motion(np.array([scan.stamp, scan.stamp + 0.1 * 719 / 720])))
+    assert np.abs(sweep_motion(smooth) - exact).max() < 2e-4
+    assert np.abs(sweep_motion(raw) - exact).max() < 2e-4
+
+
+def test_smoothing_halves_the_sweeps_error_from_noisy_odometry():
+    rng = np.random.default_rng(3)
+    errors = {0.0: [], 0.3: []}
+    scan = sweep(beams=360, time_increment=0.1 / 360)
+    for _ in range(60):
+        times = np.arange(4.5, 5.6, 0.02)          # odometry at 50 Hz with heading noise of 0.03 deg a sample
+        history = PoseHistory(max_age=1e9)
+        for t, pose in zip(times, odometry(times, np.radians(0.03), rng)):
+            history.append(t, tuple(pose))
+        exact = sweep_motion(true_motion(np.array([scan.stamp, scan.stamp + 0.1 * 359 / 360])))
+        for window in errors:
+            poses = laser_poses.from_odometry(scan, history, (0.0, 0.0, 0.0), window=window)
+            errors[window].append(math.remainder(sweep_motion(poses)[2] - exact[2], 2 * math.pi))
+    rms = {w: math.sqrt(np.mean(np.square(e))) for w, e in errors.items()}
+    assert rms[0.3] < 0.6 * rms[0.0], rms
+
+
+def test_smoothed_lookups_and_odometry_agree_and_missing_samples_are_left_out():
+    times = np.arange(4.0, 5.2, 0.01)
+    rng = np.random.default_rng(4)
+    poses = odometry(times, 0.0005, rng)
+    history = PoseHistory(max_age=1e9)
+    for t, pose in zip(times, poses):
+        history.append(t, tuple(pose))
+    scan = sweep()
+    asked = []
+
+    def lookup(fixed, frame, t):
+        asked.append(t)
+        return (*history.interpolate([t])[0], 0.0)
+
+    a, _ = laser_poses.from_lookups(scan, lookup, "odom", window=0.3)
+    b = laser_poses.from_odometry(scan, history, (0.0, 0.0, 0.0), window=0.3)
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    assert min(asked) < scan.stamp - 0.1 and max(asked) > scan.stamp + 0.2    # the window's samples
+    # The end of the data: what is not there yet is left out (the fit then uses the rest) ...
+    late = sweep()
+    late.stamp = 5.05                                                        # sweep 5.05 .. 5.15, data to 5.19
+
+    def short_lookup(fixed, frame, t):
+        if t > times[-1]:
+            raise laser_poses.PoseOutOfRange("not yet")
+        return lookup(fixed, frame, t)
+
+    got, _ = laser_poses.from_lookups(late, short_lookup, "odom", window=0.3)
+    assert np.isfinite(got).all() and len(got) == len(late.ranges)
+    # ... but the sweep itself must be there.
+    late.stamp = 5.15
+    try:
+        laser_poses.from_lookups(late, short_lookup, "odom", window=0.3)
+        raise AssertionError("a sweep beyond the data was given poses")
+    except laser_poses.PoseOutOfRange:
+        pass
+
+
+def test_deskew_window_is_checked():
+    import pytest
+    from ndt2d_mapping.errors import ConfigError
+    from ndt2d_mapping.mapping import load_preset
+
+    assert load_preset("default").deskew_window == 0.3 and load_preset("known_poses").deskew_window == 0.0
+    for bad in (-0.1, 3.0, float("nan"), True, "0.3"):
+        with pytest.raises(ConfigError, match="deskew_window"):
+            load_preset("default", {"deskew_window": bad})

@@ -194,8 +194,9 @@ def _drive_and_map(name: str, world_obj, spawn, config: MappingConfig, driver, s
             if out.scan is not None:
                 waiting.append(out.scan)
             # As the node waits for tf, a scan waits until odometry covers its last ray.
+            # (and, de-skewing with smoothed motion, half the window beyond it)
             while waiting and latest is not None and latest.stamp + 1e-9 >= waiting[0].stamp + \
-                    waiting[0].time_increment * (len(waiting[0].ranges) - 1):
+                    waiting[0].time_increment * (len(waiting[0].ranges) - 1) + config.deskew_window / 2:
                 _integrate(session, config, waiting.pop(0), history, latest, laser_offset)
             if driver.done:
                 if finish_time is None:
@@ -235,7 +236,7 @@ def _integrate(session, config: MappingConfig, scan_data, history: PoseHistory, 
                     scan_time=scan_data.scan_time, range_min=scan_data.range_min, range_max=scan_data.range_max,
                     frame_id="laser")
     if config.pose_source == "tf":
-        poses = laser_poses.from_odometry(scan, history, laser_offset)
+        poses = laser_poses.from_odometry(scan, history, laser_offset, window=config.deskew_window)
     else:
         poses = laser_poses.mounted(latest.pose, laser_offset)
     last = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)

@@ -49,6 +49,7 @@ class MappingConfig:
     gating_angular_speed: float = 0.02    # rad/s; slower counts as not rotating
     ellipse_sigma: float = 3.0            # k: ellipses are drawn with semi-axes k·σ
     max_range: float = math.inf           # m; longer ranges are not used (inf: all valid ones)
+    deskew_window: float = 0.0            # s; > 0: a sweep's motion from odometry smoothed over it (laser_poses)
     preset: str = DEFAULT_PRESET          # the preset this came from (for map files)
 
     def validate(self) -> "MappingConfig":
@@ -67,6 +68,9 @@ class MappingConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or math.isnan(value):
                 raise ConfigError("parameter {!r} must be a positive number, got {!r}".format(name, value))
+        value = self.deskew_window
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 2.0:
+            raise ConfigError("parameter 'deskew_window' must be 0 (off) to 2 s, got {!r}".format(value))
         return self
 
 

@@ -253,7 +253,7 @@ class ScanPipeline:
     def scan_poses(self, scan: ScanData) -> Tuple[np.ndarray, float]:
         """The laser pose per ray in the pose frame and the largest tilt."""
         if self.mapping.pose_source == "tf":
-            return laser_poses.from_lookups(scan, self.lookup, self.config.pose_frame)
+            return laser_poses.from_lookups(scan, self.lookup, self.config.pose_frame, self.mapping.deskew_window)
         latest = self.odometry.latest()
         if latest is None:
             raise PoseOutOfRange("no odometry received yet")

@@ -128,7 +128,7 @@ def main(argv=None) -> int:
         config = load_preset(args.preset, parse_overrides(args.set))
         if not os.path.isfile(args.input):
             raise LogFormatError("{}: no such file".format(args.input))
-        options = dict(keep_partial=args.keep_partial)
+        options = dict(keep_partial=args.keep_partial, deskew_window=config.deskew_window)
         if args.topic:
             options["topic"] = args.topic
         if args.odom_topic:

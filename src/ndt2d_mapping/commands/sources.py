@@ -26,7 +26,8 @@ def open_records(path: str, **options) -> Tuple[Iterator[Tuple[object, np.ndarra
         from ..nodes.bag_io import BagLog, bag_records  # rosbag needs the ROS Python packages
 
         log = BagLog()
-        bag_options = {k: options[k] for k in ("topic", "odom_topic", "fixed_frame", "keep_partial") if k in options}
+        bag_options = {k: options[k] for k in ("topic", "odom_topic", "fixed_frame", "keep_partial", "deskew_window")
+                       if k in options}
         return bag_records(path, log=log, **bag_options), log
     log = CarmenLog()
     carmen_options = {k: options[k] for k in ("pose", "laser_offset", "geometry", "keep_partial") if k in options}

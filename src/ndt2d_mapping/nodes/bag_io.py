@@ -177,11 +177,12 @@ def _messages(bag: rosbag.Bag, path: str, topics, keep_partial: bool, log: BagLo
 
 def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str] = None,
                 fixed_frame: str = "odom", keep_partial: bool = False,
-                log: Optional[BagLog] = None) -> Iterator[Tuple[object, np.ndarray]]:
+                log: Optional[BagLog] = None, deskew_window: float = 0.0) -> Iterator[Tuple[object, np.ndarray]]:
     """(ScanData, laser poses per beam) of every scan on ``topic`` (default: the bag's
     only or first LaserScan topic).  Poses: from /tf and /tf_static (``fixed_frame`` →
     the scan's frame) when the bag has them, else from ``odom_topic`` (default: the
-    first Odometry topic) plus the laser's mounting from /tf_static if present."""
+    first Odometry topic) plus the laser's mounting from /tf_static if present; a sweep's
+    motion smoothed over ``deskew_window`` s (:mod:`~ndt2d_mapping.laser_poses`)."""
     import tf2_py
 
     log = log if log is not None else BagLog()
@@ -267,12 +268,13 @@ def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str
                 continue
             try:
                 if have_tf:
-                    poses = laser_poses.from_lookups(scan, _core_lookup(buffer), fixed_frame)[0]
+                    poses = laser_poses.from_lookups(scan, _core_lookup(buffer), fixed_frame, deskew_window)[0]
                 elif len(history):
                     key = (base_frame, scan.frame_id)
                     if key not in offsets:
                         offsets[key] = _static_offset(buffer, base_frame, scan.frame_id)
-                    poses = laser_poses.from_odometry(scan, history, offsets[key], tolerance=0.05)
+                    poses = laser_poses.from_odometry(scan, history, offsets[key], tolerance=0.05,
+                                                      window=deskew_window)
                 else:
                     raise LogFormatError("{}: no /tf and no nav_msgs/Odometry: the scans have no poses".format(path))
             except (PoseOutOfRange, tf2_py.TransformException):
@@ -295,8 +297,13 @@ def _core_lookup(buffer) -> laser_poses.Lookup:
     """A :data:`~ndt2d_mapping.laser_poses.Lookup` on a tf2 BufferCore (times checked
     before they reach tf2)."""
 
+    import tf2_py
+
     def lookup(fixed: str, frame: str, t: float):
-        tr = buffer.lookup_transform_core(fixed, frame, conversions.ros_time(t)).transform
+        try:
+            tr = buffer.lookup_transform_core(fixed, frame, conversions.ros_time(t)).transform
+        except tf2_py.TransformException as error:
+            raise PoseOutOfRange(str(error)) from None
         return tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation), 0.0
 
     return lookup
