@@ -141,7 +141,7 @@ def test_deskew_window_is_checked():
     from ndt2d_mapping.errors import ConfigError
     from ndt2d_mapping.mapping import load_preset
 
-    assert load_preset("default").deskew_window == 0.3 and load_preset("known_poses").deskew_window == 0.0
+    assert load_preset("default").deskew_window == 0.0 and load_preset("default", {"deskew_window": 0.3}).deskew_window == 0.3
     for bad in (-0.1, 3.0, float("nan"), True, "0.3"):
         with pytest.raises(ConfigError, match="deskew_window"):
             load_preset("default", {"deskew_window": bad})

@@ -48,11 +48,12 @@ split_mixed_cells: true
 # odometry when the scan is processed, for the whole scan).
 pose_source: tf
 # De-skewing with smoothed motion [s]: > 0 takes a sweep's motion (what straightens a
-# scan taken while moving) from a local linear fit of the odometry over the sweep +-
-# half this window, instead of the odometry's own wobble within 0.1 s (on replayed
-# demos: keyframe edges' heading error 0.11 -> 0.06 deg RMS); 0: as measured.  The
-# mapper waits half the window longer for odometry.  (0 to 2, default 0.)
-deskew_window: 0.3
+# scan taken while moving) from local linear fits of the odometry over the sweep +-
+# half this window, instead of the odometry's own wobble within 0.1 s; 0: as measured
+# (default).  On replayed demos 0.3 took the keyframe edges' heading error from 0.11 to
+# 0.06 deg RMS, but the maps did not improve, and live at 12x the extra tf lookups
+# made the mapper drop 3-8 % of the scans (README, "The presets").  (0 to 2.)
+deskew_window: 0.0
 # Which scans are used, judged from odometry over the sweep: none | no_rotation
 # (skip scans while |angular speed| > gating_angular_speed) | stationary_only (also
 # skip while |linear speed| > gating_linear_speed).

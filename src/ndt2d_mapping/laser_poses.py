@@ -32,7 +32,7 @@ from .scan import ScanData, beam_times
 Transform = Tuple[float, float, float, float]
 Lookup = Callable[[str, str, float], Transform]     # (fixed frame, frame, time s) -> Transform
 
-SMOOTHING_STEP = 0.05        # s between odometry samples of the smoothing window
+SMOOTHING_STEP = 0.1         # s between odometry samples of the smoothing window (outside the sweep)
 MIN_SMOOTHING_SAMPLES = 4
 
 
