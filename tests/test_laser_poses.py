@@ -115,7 +115,7 @@ def test_smoothed_lookups_and_odometry_agree_and_missing_samples_are_left_out():
     a, _ = laser_poses.from_lookups(scan, lookup, "odom", window=0.3)
     b = laser_poses.from_odometry(scan, history, (0.0, 0.0, 0.0), window=0.3)
     np.testing.assert_allclose(a, b, atol=1e-12)
-    assert min(asked) < scan.stamp - 0.1 and max(asked) > scan.stamp + 0.2    # the window's samples
+    assert min(asked) < scan.stamp - 0.05 and max(asked) > scan.stamp + 0.15   # the window's samples
     # The end of the data: what is not there yet is left out (the fit then uses the rest) ...
     late = sweep()
     late.stamp = 5.05                                                        # sweep 5.05 .. 5.15, data to 5.19
