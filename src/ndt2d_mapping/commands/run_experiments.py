@@ -280,10 +280,11 @@ def write_document(args, rows, table, notes) -> None:
         "",
     ] + notes + [
         "",
-        "Note on corner cells: a cell holding two surfaces (a corner, both faces of a thin wall) has its exact mean "
-        "between them, off both; the `thesis` and `window` modes keep only the latest batch of points, which often "
-        "comes from one face. This, not misplaced points, is what lowers the share within 5 cm of `known_poses` "
-        "and `default`.",
+        "Note on corner cells: a cell holding two surfaces (a corner, two chair legs, both faces of a thin wall) has "
+        "its exact mean between them, off both; the `thesis` and `window` modes keep only the latest batch of "
+        "points, which often comes from one face. `known_poses` and `default` draw such a mixed cell as its "
+        "quarters (`split_mixed_cells`, README, \"Mixed cells\"), but the two faces of a wall thinner than a "
+        "quarter (0.25 m) stay in one ellipse.",
         "",
     ]
     for world, image in images:
