@@ -49,8 +49,8 @@ class NDTGrid:
             self._terms = np.ones((0, 6))                      # per-point terms, reused scan to scan
             size = config.cell_size
             self._unscale = np.array([1.0, size, size, size * size, size * size, size * size])
-            if config.split_mixed_cells:                       # n and the sums of each quarter
-                self._quarters = np.zeros((capacity, 4, 6))
+            if config.split_mixed_cells:                       # n and the sums of quarter q at row 4·slot + q
+                self._quarters = np.zeros((4 * capacity, 6))
         else:
             self._mean = np.zeros((capacity, 2))
             self._sigma = np.zeros((capacity, 2))
@@ -87,10 +87,17 @@ class NDTGrid:
             out[:capacity] = a
             return out
 
-        for name in ("_keys", "_n_seen", "_changed", "_fits", "_sums", "_quarters", "_mean", "_sigma", "_beta",
-                     "_history"):
+        for name in ("_keys", "_n_seen", "_changed", "_fits", "_sums", "_mean", "_sigma", "_beta", "_history"):
             if hasattr(self, name):
                 setattr(self, name, grown(getattr(self, name)))
+        if hasattr(self, "_quarters"):
+            quarters = np.zeros((4 * new, 6))
+            quarters[:len(self._quarters)] = self._quarters
+            self._quarters = quarters
+
+    def _quarter_view(self) -> np.ndarray:
+        """The quarter sums as (capacity, 4, 6): [slot, quarter] -> n, Σx, Σy, Σx², Σxy, Σy²."""
+        return self._quarters.reshape(-1, 4, 6)
 
     def _slots_for(self, keys: np.ndarray) -> np.ndarray:
         """Slots of the (unique, sorted) ``keys``, creating cells that do not exist yet."""
@@ -162,7 +169,10 @@ class NDTGrid:
         exact = self.config.cell_update == "exact"
         rel = scaled - floored if exact else None     # within the cell, in cell units (0..1)
         if split:   # runs of (cell, quarter): key * 4 + quarter
-            keys = keys * 4 + (2 * (rel[:, 0] >= 0.5) + (rel[:, 1] >= 0.5))
+            keys *= 4
+            keys += rel[:, 0] >= 0.5      # twice: quarter 2 · (x in the upper half) + (y in the upper half)
+            keys += rel[:, 0] >= 0.5
+            keys += rel[:, 1] >= 0.5
         # A scan visits cells in runs (neighbouring beams hit the same cell): sum over each
         # run in scan order, then merge the runs of one cell - less work than sorting points.
         change = np.empty(count, dtype=bool)
@@ -200,8 +210,8 @@ class NDTGrid:
                 sums = np.add.reduceat(sums, cell_starts, axis=0)
             sums *= self._unscale                # back to m, m²
             if split:
-                self._quarters[np.repeat(slots, np.diff(quarter_starts, append=len(group_keys))),
-                               group_keys & 3] += sums
+                cell_of_group = np.cumsum(new_cell) - 1
+                self._quarters[slots[cell_of_group] * 4 + (group_keys & 3)] += sums
                 if len(quarter_starts) < len(group_keys):
                     sums = np.add.reduceat(sums, quarter_starts, axis=0)
             self._n_seen[slots] += sums[:, 0].astype(np.int64)
@@ -329,7 +339,7 @@ class NDTGrid:
         """(n (S, 4), mean (S, 4, 2), sigma (S, 4, 2) floored, beta (S, 4)) of the quarters
         of ``slots`` (split_mixed_cells; NaN where a quarter holds fewer than 2 points)."""
         cfg = self.config
-        q = self._quarters[slots]
+        q = self._quarter_view()[slots]
         n = q[..., 0]
         with np.errstate(invalid="ignore", divide="ignore"):
             mx, my = q[..., 1] / n, q[..., 2] / n
@@ -424,7 +434,7 @@ class NDTGrid:
 
     def bookkeeping_nbytes(self) -> int:
         """Bytes of the quarter sums kept to find mixed cells (0 without split_mixed_cells)."""
-        return int(self._quarters[:self._count].nbytes) if self.config.split_mixed_cells else 0
+        return int(self._quarter_view()[:self._count].nbytes) if self.config.split_mixed_cells else 0
 
     # ------------------------------------------------------------------ state (map files)
     def state(self) -> Dict[str, np.ndarray]:
@@ -434,7 +444,7 @@ class NDTGrid:
         if self.config.cell_update == "exact":
             out["sums"] = self._sums[:c].copy()
             if self.config.split_mixed_cells:
-                out["quarters"] = self._quarters[:c].copy()
+                out["quarters"] = self._quarter_view()[:c].copy()
         else:
             out.update(mean=self._mean[:c].copy(), sigma=self._sigma[:c].copy(), beta=self._beta[:c].copy(),
                        pending=self._pending.copy(), pending_slot=self._pending_slot.copy())
@@ -460,7 +470,7 @@ class NDTGrid:
         if config.cell_update == "exact":
             grid._sums[:c] = state["sums"]
             if config.split_mixed_cells and "quarters" in state:
-                grid._quarters[:c] = state["quarters"]
+                grid._quarter_view()[:c] = state["quarters"]
         else:
             grid._mean[:c], grid._sigma[:c], grid._beta[:c] = state["mean"], state["sigma"], state["beta"]
             grid._pending = np.asarray(state["pending"], dtype=float).reshape(-1, 2)
