@@ -145,3 +145,25 @@ def test_deskew_window_is_checked():
     for bad in (-0.1, 3.0, float("nan"), True, "0.3"):
         with pytest.raises(ConfigError, match="deskew_window"):
             load_preset("default", {"deskew_window": bad})
+
+
+def test_smoothing_at_the_end_of_a_bag_uses_no_held_samples():
+    """A bag's odometry may end just after a sweep (bag_io allows 0.05 s): the window's
+    samples past the end are left out, not held at the last pose."""
+    times = np.arange(4.0, 5.17, 0.02)                    # the last sample 0.06 s after the last ray
+    history = PoseHistory(max_age=1e9)
+    for t in times:
+        history.append(t, (0.5 * (t - 4.0), 0.0, 0.0))
+    scan = sweep()
+    poses = laser_poses.from_odometry(scan, history, (0.0, 0.0, 0.0), tolerance=0.05, window=0.3)
+    beam = scan.stamp + scan.time_increment * np.arange(len(scan.ranges))
+    np.testing.assert_allclose(poses[:, 0], 0.5 * (beam - 4.0), atol=1e-9)
+
+
+def test_a_window_too_short_for_a_fit_is_refused():
+    import pytest
+    from ndt2d_mapping.errors import ConfigError
+    from ndt2d_mapping.mapping import load_preset
+
+    with pytest.raises(ConfigError, match="0.2 to 2 s"):
+        load_preset("default", {"deskew_window": 0.1})

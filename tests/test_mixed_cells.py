@@ -331,3 +331,40 @@ def test_a_rebuilt_slam_map_resends_every_cell():
     pipeline._note_map_changes()
     assert mapper.rebuilds == rebuilds + 1 and pipeline.markers_reset
     assert pipeline.changed_cells == set(session.grid.parametrised_slots().tolist()) and len(pipeline.changed_cells) > 20
+
+
+# ---------------------------------------------------------------- found in review
+@pytest.mark.parametrize("cell_size", [0.5, 1.0, 2.0])
+def test_noise_free_straight_walls_save_and_load_at_any_cell_size(tmp_path, cell_size):
+    """Collinear points: a quarter's smallest eigenvalue is a float32 rounding error of
+    either sign that grows with the cell's size; a fixed tolerance refused such maps
+    (and so refused to save them)."""
+    config = load_preset("known_poses", {"cell_size": cell_size})
+    grid = NDTGrid(config.ndt)
+    t = np.linspace(0, 20, 10001)
+    for k, angle in enumerate(np.linspace(0.01, 1.56, 20)):
+        grid.add_points(np.column_stack([np.cos(angle) * t + 3 * k, np.sin(angle) * t]))
+    path = str(tmp_path / "walls.yaml")
+    save_map(path, grid, config)
+    assert len(load_map(path).grid.parameters()) == len(grid.parameters())
+
+
+def test_a_mixed_cells_view_is_the_whole_cell():
+    rng = np.random.default_rng(14)
+    points = np.vstack([blob(rng, (0.1, 0.1), n=50), blob(rng, (0.4, 0.4), n=50)])
+    grid = grid_of(points)
+    assert grid.parameters().split == 1
+    view = grid.cell(0, 0)
+    assert view.n_seen == 100
+    np.testing.assert_allclose(view.mean, points.mean(axis=0), atol=1e-12)
+
+
+def test_a_stray_quarter_is_a_ghost_of_its_own():
+    """Ghosts are judged on each quarter's own square, not on its whole cell's."""
+    from ndt2d_mapping.metrics import cells_without_surface
+    from ndt2d_mapping.sim.world import Footprint
+
+    wall = Footprint(polygons=[np.array([[0.0, 0.05], [0.2, 0.05], [0.2, 0.07], [0.0, 0.07]])], circles=np.zeros((0, 3)))
+    index = np.array([[0, 0], [0, 0], [0, 0]])
+    assert cells_without_surface(index, 0.5, wall, 0.05, np.array([0, 3, -1])).tolist() == [False, True, False]
+    assert cells_without_surface(index, 0.5, wall, 0.05).tolist() == [False, False, False]

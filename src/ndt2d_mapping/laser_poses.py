@@ -24,6 +24,7 @@ from typing import Callable, List, Sequence, Tuple
 import numpy as np
 
 from . import se2
+from .errors import InputRejected
 from .poses import PoseHistory, PoseOutOfRange
 from .scan import ScanData, beam_times
 
@@ -102,7 +103,7 @@ def from_lookups(scan: ScanData, lookup: Lookup, fixed_frame: str, window: float
         for t in window_times(scan, window):
             try:
                 x, y, yaw, lean = lookup(fixed_frame, scan.frame_id, float(t))
-            except (LookupError, PoseOutOfRange):
+            except (LookupError, PoseOutOfRange, InputRejected):
                 if first <= t <= last:
                     raise
                 continue
@@ -134,9 +135,12 @@ def from_odometry(scan: ScanData, history: PoseHistory, mounting: Sequence[float
     if window > 0 and scan.time_increment != 0:
         times = window_times(scan, window)
         first, _, last = sample_times(scan)
-        covered = (times >= first) & (times <= last)       # the sweep itself must be covered (else it raises)
+        # The sweep itself must be covered (within ``tolerance``, else it raises); samples
+        # around it only where the history has them (held constant beyond, they would
+        # pull the fit).
+        covered = (times >= first) & (times <= last)
         if len(history):
-            covered |= (times >= history.times[0] - tolerance) & (times <= history.times[-1] + tolerance)
+            covered |= (times >= history.times[0]) & (times <= history.times[-1])
         times = times[covered]
         poses = mounted(history.interpolate(times, tolerance), mounting)
         return ray_poses(scan, smoothed_samples(scan, times, poses, window))

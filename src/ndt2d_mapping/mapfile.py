@@ -548,9 +548,11 @@ def _quarters_from_blobs(path: str, doc: Dict[str, Any], n_cells: np.ndarray, si
     low_x, low_y = (quarter // 2) * size / 2, (quarter % 2) * size / 2
     tolerance = 1e-5 * size
     smallest = (cxx + cyy) / 2.0 - np.hypot((cxx - cyy) / 2.0, cxy)
+    # float32 moments: collinear points' smallest eigenvalue is a rounding error of about
+    # 1e-7 of the variances, either sign (which grow with the cell's size squared).
     bad = ~np.isfinite(m).all(axis=-1) | (n > 0) & (
         (mx < low_x - tolerance) | (mx > low_x + size / 2 + tolerance) | (my < low_y - tolerance) |
-        (my > low_y + size / 2 + tolerance) | (smallest < -1e-9) | (np.maximum(cxx, cyy) > size * size))
+        (my > low_y + size / 2 + tolerance) | (smallest < -1e-6 * size * size) | (np.maximum(cxx, cyy) > size * size))
     bad = bad.any(axis=1) | (n.sum(axis=1) > n_cells)
     if bad.any():
         row = int(np.flatnonzero(bad)[0]) + 1

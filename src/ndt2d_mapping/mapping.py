@@ -69,8 +69,9 @@ class MappingConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or math.isnan(value):
                 raise ConfigError("parameter {!r} must be a positive number, got {!r}".format(name, value))
         value = self.deskew_window
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 2.0:
-            raise ConfigError("parameter 'deskew_window' must be 0 (off) to 2 s, got {!r}".format(value))
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (value == 0 or 0.2 <= value <= 2.0):
+            raise ConfigError("parameter 'deskew_window' must be 0 (off) or 0.2 to 2 s (a fit needs the odometry "
+                              "0.1 s either side of the sweep), got {!r}".format(value))
         return self
 
 

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Dict
+from typing import Dict, Optional
 
 import numpy as np
 
@@ -97,10 +97,18 @@ def _segment_box_distance(boxes: np.ndarray, segments: np.ndarray) -> np.ndarray
     return np.where(hit, 0.0, distance)
 
 
-def cells_without_surface(index: np.ndarray, cell_size: float, footprint, margin: float = 0.05) -> np.ndarray:
+def cells_without_surface(index: np.ndarray, cell_size: float, footprint, margin: float = 0.05,
+                          part: Optional[np.ndarray] = None) -> np.ndarray:
     """(C,) True for cells (integer ``index`` (C, 2)) with no true surface within ``margin``
-    of their square."""
-    boxes = np.column_stack([index * cell_size - margin, (index + 1) * cell_size + margin]).astype(float)
+    of their square; rows with ``part`` 0-3 (a mixed cell's quarters) of their quarter's."""
+    low = index * float(cell_size)
+    side = np.full((len(index), 1), float(cell_size))
+    if part is not None:
+        quarter = np.asarray(part) >= 0
+        q = np.asarray(part)[quarter]
+        low[quarter] += np.column_stack([q // 2, q % 2]) * (cell_size / 2)
+        side[quarter] = cell_size / 2
+    boxes = np.column_stack([low - margin, low + side + margin]).astype(float)
     empty = np.ones(len(boxes), dtype=bool)
     segments = footprint.segments()
     if len(segments):
@@ -153,7 +161,7 @@ def score_against_truth(cells: CellArrays, cell_size: float, footprint, visible:
         orientation = math.nan
     lookup = CellLookup(cells, cell_size)
     coverage = float(np.mean(lookup.min_mahalanobis2(visible) <= k * k)) if len(visible) else 0.0
-    ghosts = float(np.mean(cells_without_surface(cells.index, cell_size, footprint, ghost_margin)))
+    ghosts = float(np.mean(cells_without_surface(cells.index, cell_size, footprint, ghost_margin, cells.part)))
     bounds = map_bounds(cells, k)
     width, height = occupancy_grid_size(bounds, 0.05)
     return GroundTruthScores(

@@ -150,7 +150,7 @@ def main(argv=None) -> int:
             from .sources import open_records
 
             config = load_preset(args.preset)
-            records, _ = open_records(args.log)
+            records, _ = open_records(args.log, deskew_window=config.deskew_window)
             session, report = build(config, records, args.log, held_out=True)
             if not len(session.grid) or not report.held_out.points:
                 raise LogFormatError("{}: nothing to score: {} scans read, {} cells from the even ones, {} points "

@@ -51,6 +51,7 @@ class NDTGrid:
             self._unscale = np.array([1.0, size, size, size * size, size * size, size * size])
             if config.split_mixed_cells:                       # n and the sums of quarter q at row 4·slot + q
                 self._quarters = np.zeros((4 * capacity, 6))
+                self._drawn_quarters = (-1, -1, 0)             # (points seen, cells, quarters drawn) when counted
         else:
             self._mean = np.zeros((capacity, 2))
             self._sigma = np.zeros((capacity, 2))
@@ -308,9 +309,11 @@ class NDTGrid:
             return np.flatnonzero(self._n_seen[:self._count] >= self.config.min_points)
         return np.flatnonzero(self._fits[:self._count] > 0)
 
-    def parameters(self, slots: Optional[np.ndarray] = None) -> CellArrays:
-        """The parameters of ``slots`` (default: every parametrised cell)."""
-        if slots is None:
+    def parameters(self, slots: Optional[np.ndarray] = None, split: bool = True) -> CellArrays:
+        """The parameters of ``slots`` (default: every parametrised cell); with
+        split_mixed_cells a mixed cell's quarters instead of it, unless ``split`` is False."""
+        every = slots is None
+        if every:
             slots = self.parametrised_slots()
         slots = np.asarray(slots, dtype=np.int64)
         cfg = self.config
@@ -333,7 +336,12 @@ class NDTGrid:
         sigma = np.maximum(sigma, cfg.min_stddev)
         cells = CellArrays(index, self._n_seen[slots].copy(), mean, sigma, beta,
                            covariance_from_axes(sigma[:, 0], sigma[:, 1], beta), slots)
-        return self._split_mixed(cells) if cfg.split_mixed_cells and len(cells) else cells
+        if not (split and cfg.split_mixed_cells and len(cells)):
+            return cells
+        cells = self._split_mixed(cells)
+        if every:
+            self._drawn_quarters = (self.points_seen, self._count, int(np.count_nonzero(cells.part >= 0)))
+        return cells
 
     def quarter_parameters(self, slots: np.ndarray):
         """(n (S, 4), mean (S, 4, 2), sigma (S, 4, 2) floored, beta (S, 4)) of the quarters
@@ -408,7 +416,7 @@ class NDTGrid:
         if self.config.cell_update != "exact":
             view.points = list(self._pending[self._pending_slot == slot])
         if slot in set(self.parametrised_slots().tolist()):
-            p = self.parameters(np.array([slot]))
+            p = self.parameters(np.array([slot]), split=False)      # the cell's own Gaussian
             view.mean, view.sigma, view.beta = p.mean[0], p.sigma[0], float(p.beta[0])
         return view
 
@@ -424,7 +432,10 @@ class NDTGrid:
         if self.config.cell_update == "exact":
             total += self._sums[:c].nbytes
             if self.config.split_mixed_cells and c:
-                total += 48 * int(np.count_nonzero(self.parameters().part >= 0))
+                key = (self.points_seen, c)
+                if self._drawn_quarters[:2] != key:
+                    self.parameters()
+                total += 48 * self._drawn_quarters[2]
         else:
             total += self._mean[:c].nbytes + self._sigma[:c].nbytes + self._beta[:c].nbytes
             total += self._fits[:c].nbytes + self._pending.nbytes + self._pending_slot.nbytes
