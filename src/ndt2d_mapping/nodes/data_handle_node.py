@@ -281,7 +281,9 @@ class Robot:
         with self.lock:
             reset = pipeline.markers_reset
             pipeline.markers_reset = False
-            slots = np.array(sorted(pipeline.changed_cells), dtype=np.int64)[:MAX_MARKERS_PER_MESSAGE]
+            # (a mixed cell draws up to four ellipses)
+            per_cell = 4 if self.config.ndt.split_mixed_cells else 1
+            slots = np.array(sorted(pipeline.changed_cells), dtype=np.int64)[:MAX_MARKERS_PER_MESSAGE // per_cell]
             pipeline.changed_cells.difference_update(slots.tolist())   # the rest in the next message
             if not len(slots) and not reset:
                 return
