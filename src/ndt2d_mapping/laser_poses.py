@@ -7,15 +7,15 @@ last ray, interpolated between) or from an odometry history of the robot's base 
 laser's mounting (:func:`from_odometry`).  Both return (N, 3) poses, or (3,) for a scan
 taken at one instant (time_increment 0).
 
-**De-skewing with smoothed motion** (``deskew_window`` > 0, the default preset's 0.3 s):
+**De-skewing with smoothed motion** (``deskew_window`` > 0; off in every preset):
 the motion within a sweep (0.1 s) is what straightens the scan, and over so short a time
 wheel odometry's own noise dominates it (at ``realistic``, 0.1° of heading in 0.1 s,
 which bends the scan by as much; the robot's true motion is smooth, its acceleration
 bounded).  The odometry is then sampled every :data:`SMOOTHING_STEP` over the sweep
 ± half the window, and the motion within the sweep is taken from a local linear fit of
 x, y and heading around each of the three sample times (the pose at the first ray stays
-the odometry's own).  On replayed demos it took the keyframe edges' heading error from
-0.11° to 0.06° RMS.  Samples the odometry does not cover yet (the end of a log) are left
+the odometry's own).  On replayed demos 0.3 s took the keyframe edges' heading error
+from 0.11° to 0.06° RMS, but not the maps' coverage (README, "The presets").  Samples the odometry does not cover yet (the end of a log) are left
 out of the fit; with fewer than :data:`MIN_SMOOTHING_SAMPLES` the raw motion is used."""
 from __future__ import annotations
 

@@ -27,6 +27,18 @@ MIXED_MAHALANOBIS2 = 9.0
 MIXED_THICKNESS_RATIO = 3.0
 
 
+def _index_of(keys: np.ndarray) -> np.ndarray:
+    """(K, 2) integer cell indices (ix, iy) of cell ``keys``."""
+    return np.column_stack([(keys >> _SHIFT) - _OFFSET, (keys & _MASK) - _OFFSET])
+
+
+def _sample_moments(n, sx, sy, sxx, sxy, syy):
+    """(μx, μy, cxx, cxy, cyy) of points from their count and sums (arrays): the mean
+    and the sample covariance, n − 1 in the denominator."""
+    mx, my = sx / n, sy / n
+    return mx, my, (sxx - n * mx * mx) / (n - 1), (sxy - n * mx * my) / (n - 1), (syy - n * my * my) / (n - 1)
+
+
 
 
 class NDTGrid:
@@ -74,8 +86,7 @@ class NDTGrid:
 
     def cell_indices(self) -> np.ndarray:
         """(C, 2) integer indices (ix, iy) of every created cell, by slot."""
-        keys = self._keys[:self._count]
-        return np.column_stack([(keys >> _SHIFT) - _OFFSET, (keys & _MASK) - _OFFSET])
+        return _index_of(self._keys[:self._count])
 
     def _grow(self, needed: int) -> None:
         capacity = len(self._keys)
@@ -233,9 +244,7 @@ class NDTGrid:
 
     def _origins(self, keys: np.ndarray) -> np.ndarray:
         """(K, 2) lower-left corners (m) of the cells with ``keys``."""
-        ix = (keys >> _SHIFT) - _OFFSET
-        iy = (keys & _MASK) - _OFFSET
-        return np.column_stack([ix, iy]).astype(float) * self.config.cell_size
+        return _index_of(keys).astype(float) * self.config.cell_size
 
     def update(self) -> int:
         """Parametrise, the thesis's way, every cell holding at least ``min_points``
@@ -284,10 +293,7 @@ class NDTGrid:
         n = np.bincount(group, minlength=count).astype(float)
         sx, sy = np.bincount(group, x, count), np.bincount(group, y, count)
         sxx, sxy, syy = np.bincount(group, x * x, count), np.bincount(group, x * y, count), np.bincount(group, y * y, count)
-        mx, my = sx / n, sy / n
-        cxx = (sxx - n * mx * mx) / (n - 1)
-        cxy = (sxy - n * mx * my) / (n - 1)
-        cyy = (syy - n * my * my) / (n - 1)
+        mx, my, cxx, cxy, cyy = _sample_moments(n, sx, sy, sxx, sxy, syy)
         if cfg.line_fit == "pca":
             beta = sym2_eig(cxx, cxy, cyy)[2]
         elif cfg.line_fit == "least_squares":
@@ -317,15 +323,11 @@ class NDTGrid:
             slots = self.parametrised_slots()
         slots = np.asarray(slots, dtype=np.int64)
         cfg = self.config
-        keys = self._keys[slots]
-        index = np.column_stack([(keys >> _SHIFT) - _OFFSET, (keys & _MASK) - _OFFSET])
+        index = _index_of(self._keys[slots])
         if cfg.cell_update == "exact":
             n = self._n_seen[slots].astype(float)
             sx, sy, sxx, sxy, syy = self._sums[slots].T
-            mx, my = sx / n, sy / n
-            cxx = (sxx - n * mx * mx) / (n - 1)
-            cxy = (sxy - n * mx * my) / (n - 1)
-            cyy = (syy - n * my * my) / (n - 1)
+            mx, my, cxx, cxy, cyy = _sample_moments(n, sx, sy, sxx, sxy, syy)
             beta = least_squares_angle(n, sx, sy, sxx, sxy) if cfg.line_fit == "least_squares" \
                 else sym2_eig(cxx, cxy, cyy)[2]
             along, across = stddevs_along(cxx, cxy, cyy, beta)
@@ -350,14 +352,10 @@ class NDTGrid:
         q = self._quarter_view()[slots]
         n = q[..., 0]
         with np.errstate(invalid="ignore", divide="ignore"):
-            mx, my = q[..., 1] / n, q[..., 2] / n
-            cxx = (q[..., 3] - n * mx * mx) / (n - 1)
-            cxy = (q[..., 4] - n * mx * my) / (n - 1)
-            cyy = (q[..., 5] - n * my * my) / (n - 1)
+            mx, my, cxx, cxy, cyy = _sample_moments(n, *np.moveaxis(q[..., 1:], -1, 0))
         beta = sym2_eig(cxx, cxy, cyy)[2]
         along, across = stddevs_along(cxx, cxy, cyy, beta)
-        keys = self._keys[slots]
-        origin = np.column_stack([(keys >> _SHIFT) - _OFFSET, (keys & _MASK) - _OFFSET]) * cfg.cell_size
+        origin = self._origins(self._keys[slots])
         mean = origin[:, None, :] + np.stack([mx, my], axis=-1)
         sigma = np.maximum(np.stack([along, across], axis=-1), cfg.min_stddev)
         return n, mean, sigma, beta
@@ -365,8 +363,9 @@ class NDTGrid:
     def _split_mixed(self, cells: CellArrays) -> CellArrays:
         """``cells`` with every mixed cell (its mean outside the 3σ ellipse of each of its
         quarters holding ``min_points``, or a corner: see :data:`MIXED_THICKNESS_RATIO`
-        and :mod:`ndt2d_mapping.ndt.cells`) replaced by those quarters.  A cell whose quarters do not hold all its points (continued from
-        a map file without them) stays whole."""
+        and :mod:`ndt2d_mapping.ndt.cells`) replaced by those quarters.  A cell whose
+        quarters do not hold all its points (continued from a map file without them)
+        stays whole."""
         n, mean, sigma, beta = self.quarter_parameters(cells.slots)
         drawable = n >= self.config.min_points
         d = cells.mean[:, None, :] - mean

@@ -207,7 +207,7 @@ def pose_from_pose_with_covariance(msg) -> Tuple[np.ndarray, np.ndarray]:
 
 def ellipse_markers(cells, k: float, frame_id: str, stamp_time, ids, stale=(), delete_all: bool = False):
     """visualization_msgs/MarkerArray: a flat cylinder per row of ``cells`` (its k·σ
-    ellipse, marker ``ids[i]``: see :meth:`Pipeline.marker_ids`); first a DELETEALL when
+    ellipse, marker ``ids[i]``: see :meth:`~ndt2d_mapping.pipeline.ScanPipeline.marker_ids`); first a DELETEALL when
     the map was rebuilt (the slots changed), and a DELETE for each id in ``stale``."""
     from visualization_msgs.msg import Marker, MarkerArray
 
