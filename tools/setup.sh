@@ -9,6 +9,11 @@
 #     (gtsam, without its declared dependencies) and xacro when the system has none.
 #  3. A catkin workspace in .build/ws whose src/ links this repository, built with
 #     catkin_make under the venv's python.
+#  3b. When the venv's python is not 3.8 and a Python 3.8 exists (pyenv's, or python3.8
+#     on PATH; PYTHON38=/path/to/python3.8 chooses one): a second venv .build/venv38
+#     (no system site packages: it cannot load the system's ROS) with the same pinned
+#     packages, in which `make test` runs the tests that need no ROS again - the promise
+#     that the core runs on ROS Noetic's Python 3.8 (docs/noetic.md).
 #  4. .build/env.sh, which every make target sources: ROS, workspace, venv first on PATH,
 #     and ROS_IP=127.0.0.1 unless ROS_IP or ROS_HOSTNAME is set (nodes on loopback only).
 set -euo pipefail
@@ -118,6 +123,51 @@ if [ "$(cat "$WS/.build-stamp" 2>/dev/null)" != "$WS_STAMP" ] || [ ! -f "$WS/dev
   echo "$WS_STAMP" > "$WS/.build-stamp"
 else
   say "catkin workspace up to date"
+fi
+
+# ---------------------------------------------------------------- 3b. Python 3.8 venv
+VENV38="$BUILD/venv38"
+python38_candidates() {  # one path a line, best first; each is tried by find_python38
+  [ -z "${PYTHON38:-}" ] || echo "$PYTHON38"
+  command -v python3.8 2>/dev/null || true          # may be a pyenv shim with no 3.8 selected
+  local root
+  for root in "$(pyenv root 2>/dev/null || true)" "${PYENV_ROOT:-}" "$HOME/.pyenv"; do
+    [ -z "$root" ] || { ls -d "$root"/versions/3.8*/bin/python3.8 2>/dev/null || true; } | sort -rV
+  done
+  echo /usr/bin/python3.8
+}
+find_python38() {  # the first candidate that runs, is 3.8 and can make a venv
+  local candidate
+  while read -r candidate; do
+    [ -n "$candidate" ] && [ -x "$candidate" ] || continue
+    if "$candidate" -c 'import sys, ensurepip, venv; sys.exit(sys.version_info[:2] != (3, 8))' 2>/dev/null; then
+      echo "$candidate"; return 0
+    fi
+  done < <(python38_candidates)
+  return 1
+}
+if "$VENV/bin/python" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 8))'; then
+  say "the venv's python is 3.8 already (Noetic): no second venv for Python 3.8"
+elif ! PY38=$(find_python38); then
+  say "no Python 3.8 found (pyenv's, python3.8 on PATH, or PYTHON38=...): make test runs the main suite only"
+else
+  PY38_STAMP=$(stamp_of "$ROOT/requirements.txt" "$ROOT/requirements-nodeps.txt"; "$PY38" -VV; echo "$PY38")
+  if [ ! -x "$VENV38/bin/python" ] || [ "$(cat "$VENV38/.requirements-stamp" 2>/dev/null)" != "$PY38_STAMP" ]; then
+    say "creating the Python 3.8 venv $VENV38 on $PY38 (no system site packages) with the pinned packages"
+    rm -rf "$VENV38"
+    "$PY38" -m venv "$VENV38"
+    pip38() { "$VENV38/bin/python" -m pip install -q --disable-pip-version-check "$@" 2> >(grep -v "is ignored: it is neither" >&2); }
+    pip38 -r "$ROOT/requirements.txt"
+    pip38 --no-deps -r "$ROOT/requirements-nodeps.txt"
+    pip38 'xacro==2.1.1' 'PyYAML==6.0.2'         # no ROS here: PyPI's xacro (as on Debian) and YAML
+    # The package from this checkout, as the catkin devel space gives it to the main venv.
+    "$VENV38/bin/python" -c 'import site, sys; open(site.getsitepackages()[0] + "/ndt2d_mapping_src.pth", "w").write(sys.argv[1] + "\n")' "$ROOT/src"
+    check=$("$VENV38/bin/python" -c 'import gtsam, pybullet, ndt2d_mapping; gtsam.Pose2(0, 0, 0)' 2>&1) \
+      || die "the Python 3.8 venv $VENV38 cannot import gtsam, pybullet and ndt2d_mapping: $check"
+    echo "$PY38_STAMP" > "$VENV38/.requirements-stamp"
+  else
+    say "Python 3.8 venv up to date ($PY38)"
+  fi
 fi
 
 # ---------------------------------------------------------------- 4. environment
