@@ -28,9 +28,12 @@ ideal_odometry: false
 # below) | world: report the true pose, as Gazebo's diff drive plugin with
 # odometrySource world (what the thesis's maps were built with).
 odometry_source: encoders
-# A named level of odometry error: ideal | low | realistic | bad (README, "Odometry
-# levels"; sim.launch sets it from its odometry_noise argument, default realistic), or
-# empty to use the odometry_noise values below (default empty).
+# A named level of odometry error: none | low | moderate | bad, the package's one
+# vocabulary (ndt2d_mapping.odometry_noise.LEVELS, README "Odometry levels"; ideal and
+# realistic are aliases of none and moderate); the wheel noise below is then derived from
+# the level's numbers and this robot's wheel separation.  sim.launch sets it from its
+# odometry_noise argument (default moderate); empty: the odometry_noise values below
+# (default empty).
 odometry_level: ""
 odometry_noise:
   # Random error of each wheel's travel, m per sqrt(m) travelled (default 0.002):

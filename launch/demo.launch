@@ -21,8 +21,8 @@
   <!-- encoders: the wheel odometry, with the error of odometry_noise (SLAM corrects it); world: the
        true pose, as the thesis's Gazebo runs -->
   <arg name="odometry_source" default="encoders"/>
-  <!-- ideal | low | realistic | bad (README, "Odometry levels") -->
-  <arg name="odometry_noise" default="realistic"/>
+  <!-- none | low | moderate | bad; ideal, realistic: aliases of none, moderate (README, "Odometry levels") -->
+  <arg name="odometry_noise" default="moderate"/>
   <arg name="save_path" default="$(find ndt2d_mapping)/maps/$(arg world).yaml"/>
   <!-- The robot's trajectory (SLAM, every scan) and the simulator's truth, as TUM files, for the ATE -->
   <arg name="trajectory_file" default="$(find ndt2d_mapping)/maps/$(arg world).tum"/>

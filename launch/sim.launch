@@ -17,10 +17,11 @@
   <arg name="spawn_x" default=""/>
   <arg name="spawn_y" default=""/>
   <arg name="spawn_yaw" default=""/>
-  <!-- The wheel odometry's error: ideal | low | realistic (what wheel odometry on a real floor does:
-       2 % distance, 0.8 deg/m yaw drift) | bad (about three times that); README, "Odometry levels" -->
-  <arg name="odometry_noise" default="realistic"/>
-  <!-- true: no added odometry noise (as odometry_noise:=ideal) -->
+  <!-- The wheel odometry's error: none | low | moderate (what wheel odometry on a real floor does:
+       1.5 % distance, 0.84 deg/m yaw drift) | bad (about three times that); the former names ideal and
+       realistic are aliases of none and moderate; README, "Odometry levels" -->
+  <arg name="odometry_noise" default="moderate"/>
+  <!-- true: no added odometry noise (as odometry_noise:=none) -->
   <arg name="ideal_odometry" default="false"/>
   <!-- encoders: integrate the wheels (with the noise of config/simulator.yaml); world: the true pose,
        as Gazebo's diff drive with odometrySource world (the thesis's setting) -->

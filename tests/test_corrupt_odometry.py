@@ -16,7 +16,7 @@ from ndt2d_mapping.carmen import (CarmenLog, CarmenOdom, CarmenScan, LaserGeomet
 from ndt2d_mapping.commands import corrupt_odometry
 from ndt2d_mapping.errors import LogFormatError
 from ndt2d_mapping.mapfile import load_map
-from ndt2d_mapping.odometry_noise import BAD, MODERATE, corrupt_log, corrupt_poses
+from ndt2d_mapping.odometry_noise import BAD, MODERATE, PR_BAD, OdometryMotionModel, corrupt_log, corrupt_poses
 from ndt2d_mapping.trajectory import absolute_trajectory_error, evaluate, read_tum
 
 from test_build_map import HALF, MOUNT, SCANS, laser_poses, room_log
@@ -213,14 +213,53 @@ def test_corrupt_odometry_prints_its_numbers_and_json(tmp_path, capsys):
     code, out, err = run_corrupt([corrected, tmp_path / "raw.log.gz", tmp_path / "truth.tum", "--level", "bad",
                                   "--seed", "2"], capsys)
     assert code == 0, err
-    assert BAD.describe() + ", seed 2" in out and "+5.0%" in out and "+2.00 deg/m" in out
+    assert BAD.describe() + ", seed 2" in out and "+5.0%" in out and "+2.52 deg/m" in out
     assert "timestamps: the log's own" in out and "+0.300 m ahead" in out and "(dropped: NEFF x30)" in out
     code, out, err = run_corrupt([corrected, tmp_path / "raw2.log", tmp_path / "truth2.tum", "--json"], capsys)
     assert code == 0, err
     values = json.loads(out)
-    assert values["noise"]["level"] == "moderate" and values["noise"]["yaw_drift_deg_per_m"] == pytest.approx(0.5)
+    assert values["noise"]["level"] == "moderate" and values["noise"]["model"] == "drift"
+    assert values["noise"]["yaw_drift_deg_per_m"] == pytest.approx(math.degrees(MODERATE.yaw_drift))
     assert values["scans"] == SCANS and values["seed"] == 0 and values["synthetic_time_step"] is None
     assert values["distance"] == pytest.approx(2 * math.pi * 0.8, rel=0.1)   # the laser's circle, roughly
+
+
+def raw_odometry(path):
+    """The robot-centre odometry (odom_x odom_y odom_θ) of every scan of a raw log."""
+    return np.array([s.odom_pose for s in read_scans(str(path))[0]])
+
+
+def test_corrupt_odometry_with_the_probabilistic_robotics_model(tmp_path, capsys):
+    corrected = room_log(tmp_path / "room.log")
+    true_robot = se2.compose(np.array([s.pose for s in read_scans(corrected)[0]]), [-MOUNT, 0.0, 0.0])
+    code, out, err = run_corrupt([corrected, tmp_path / "pr.log", tmp_path / "pr.tum", "--level", "pr_bad",
+                                  "--seed", "4"], capsys)
+    assert code == 0, err
+    assert PR_BAD.describe() + ", seed 4" in out
+    expected = corrupt_poses(true_robot, PR_BAD, np.random.default_rng(4))
+    assert np.abs(raw_odometry(tmp_path / "pr.log") - expected).max() < 1e-6
+    # Free alphas: the PR model with pr_moderate's bias and scale unless given.
+    code, out, err = run_corrupt([corrected, tmp_path / "a.log", tmp_path / "a.tum", "--alpha", "0.2", "0", "0.1", "0",
+                                  "--yaw-bias", "0.05", "--json"], capsys)
+    assert code == 0, err
+    noise = json.loads(out)["noise"]
+    assert noise["model"] == "pr" and noise["alpha"] == [0.2, 0.0, 0.1, 0.0]
+    assert noise["yaw_bias_rad_per_m"] == 0.05 and noise["distance_scale_error"] == 0.01
+    custom = OdometryMotionModel("custom", (0.2, 0.0, 0.1, 0.0), 0.05, 0.01)
+    assert np.abs(raw_odometry(tmp_path / "a.log") - corrupt_poses(true_robot, custom, np.random.default_rng(0))).max() \
+        < 1e-6
+    # A drift level's systematic numbers can be replaced too; its alphas cannot be asked for.
+    code, out, err = run_corrupt([corrected, tmp_path / "s.log", tmp_path / "s.tum", "--level", "bad",
+                                  "--scale-error", "0.1", "--json"], capsys)
+    assert code == 0, err
+    assert json.loads(out)["noise"]["distance_scale_error"] == 0.1
+    with pytest.raises(SystemExit):
+        corrupt_odometry.main([corrected, str(tmp_path / "x.log"), str(tmp_path / "x.tum"), "--level", "bad",
+                               "--alpha", "0.1", "0", "0", "0"])
+    assert "--alpha is the Probabilistic Robotics model's" in capsys.readouterr().err
+    # The former simulator name is an alias, reported by the new one.
+    code, out, err = run_corrupt([corrected, tmp_path / "r.log", tmp_path / "r.tum", "--level", "realistic"], capsys)
+    assert code == 0 and out.startswith("odometry level 'moderate'"), err
 
 
 def test_corrupt_odometry_errors_exit_2_naming_the_line(tmp_path, capsys):

@@ -3,7 +3,7 @@
 ROS (roslaunch demo.launch); then maps/<world>.yaml and .png and a short summary.
 
     python tools/demo.py [--world willow_garage] [--preset default] [--odometry encoders|world]
-                         [--odometry-noise ideal|low|realistic|bad] [--record-bag FILE]
+                         [--odometry-noise none|low|moderate|bad] [--record-bag FILE]
 """
 import argparse
 import importlib
@@ -41,8 +41,9 @@ def main() -> int:
     p.add_argument("--odometry", choices=("world", "encoders"), default="encoders",
                    help="encoders: the wheel odometry, with --odometry-noise (default); world: the true pose, as the "
                         "thesis's Gazebo")
-    p.add_argument("--odometry-noise", choices=("ideal", "low", "realistic", "bad"), default="realistic",
-                   help="the wheel odometry's error (README, 'Odometry levels'; default: %(default)s)")
+    p.add_argument("--odometry-noise", choices=("none", "low", "moderate", "bad", "ideal", "realistic"),
+                   default="moderate", help="the wheel odometry's error (README, 'Odometry levels'; ideal and "
+                                            "realistic: aliases of none and moderate; default: %(default)s)")
     p.add_argument("--real-time-factor", type=float, help="the simulator's speed (default: demo.launch's)")
     p.add_argument("--record-bag", metavar="FILE",
                    help="also record /laser, /odom, /tf, /tf_static and /ground_truth/odom to FILE, to replay with "

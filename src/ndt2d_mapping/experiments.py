@@ -35,8 +35,8 @@ from .sim.worlds import resolve_world
 
 PRESETS = ("thesis_unconstrained", "thesis_constrained", "thesis_stationary", "known_poses", "default")
 # Odometry of a run: world (the true pose, as the thesis's Gazebo) or a level of
-# sim.config.ODOMETRY_LEVELS (the wheel encoders with that noise).
-ODOMETRY = ("world", "ideal", "low", "realistic", "bad")
+# odometry_noise.LEVELS (the wheel encoders with that noise; ideal, realistic: aliases).
+ODOMETRY = ("world", "none", "low", "moderate", "bad", "ideal", "realistic")
 WORLDS = ("obstacles", "rooms", "willow_garage")
 CONTROL_RATE = 20.0   # Hz, as drive_route
 

@@ -1,37 +1,66 @@
-"""Drifting wheel odometry made from a true trajectory, and raw CARMEN logs made from
-corrected ones (the core of ``corrupt_odometry``).  numpy only, no rospy.
+"""The package's one vocabulary of odometry error, and the models that make drifting
+odometry from a true trajectory: raw CARMEN logs from corrected ones (the core of
+``corrupt_odometry``) and the simulator's wheel noise (``sim.config``).  numpy only, no
+rospy.
 
-The noise model, per step between consecutive scans.  The true motion of the robot's
-centre is δ = (dx, dy, dθ) in its own frame (:func:`ndt2d_mapping.se2.between`), of length
-d = ‖(dx, dy)‖ [m] and rotation |dθ| [rad].  The odometry reports
+**Levels** (:data:`LEVELS`: ``none``, ``low``, ``moderate``, ``bad``; ``ideal`` and
+``realistic`` are accepted as aliases of ``none`` and ``moderate``, :data:`ALIASES`).
+Each level states its numbers once, in a frozen :class:`OdometryDrift`:
 
-    translation' = (1 + distance_scale_error) · (dx, dy) + n_t,   n_t ~ N(0, translation_noise² · d · I₂)
-    rotation'    = dθ + yaw_drift · d + n_θ,   n_θ ~ N(0, rotation_noise_per_rotation² · |dθ| + rotation_noise_per_distance² · d)
+- systematic: a **distance scale error** s (a wheel radius the odometry gets wrong:
+  every distance is (1 + s) times the true one) and a **yaw drift** b, rad per metre
+  driven, positive to the left (one wheel assumed larger than the other: UMBmark's
+  type A error);
+- random: σ_t, m/√m, the spread of the distance after 1 m (each axis); σ_θr, rad/√rad,
+  of the heading after turning 1 rad; σ_θd, rad/√m, of the heading after driving 1 m.
+  Variances grow with the motion, so the spread after a path does not depend on how
+  finely it was cut into steps (after L metres √L times the per-metre figure).
 
-and the odometry pose is the composition of these steps from the true start.  So:
+Applied to a log (:meth:`OdometryDrift.corrupt`), per step between consecutive scans:
+the true motion of the robot's centre δ = (dx, dy, dθ) in its own frame
+(:func:`ndt2d_mapping.se2.between`), of length d = ‖(dx, dy)‖ [m], is reported as
 
-- **distance scale error** (systematic: a wheel-radius mismatch): every distance is
-  (1 + s) times the true one;
-- **yaw drift** (systematic: unequal wheels, UMBmark's type A): the heading turns by
-  ``yaw_drift`` rad per metre driven, positive to the left;
-- **random noise** proportional to the motion: its *variance* grows with the distance
-  and the rotation of the step, so the spread after a path does not depend on how
-  finely it was cut into steps (σ after 1 m straight is ``translation_noise`` per axis
-  and ``rotation_noise_per_distance``, after turning 1 rad ``rotation_noise_per_rotation``;
-  after L metres √L times that);
-- nothing at all when the robot stands still (d = 0, dθ = 0).
+    translation' = (1 + s) · (dx, dy) + n_t,   n_t ~ N(0, σ_t² · d · I₂)
+    rotation'    = dθ + b · d + n_θ,           n_θ ~ N(0, σ_θr² · |dθ| + σ_θd² · d)
 
-Each level's numbers live in one frozen :class:`OdometryDrift` (:data:`LEVELS`).
+and the odometry pose is the composition of these steps from the true start; nothing
+at all changes while the robot stands still.  The simulator derives its wheel-level
+noise from the same numbers (:meth:`OdometryDrift.wheel_noise`): wheel radius error =
+s, right-vs-left radius mismatch = b · wheel separation, per-wheel slip = √2 · σ_t
+(the slip of two independent wheels gives the centre's distance σ_t per √m); its
+random heading error then comes from the slip (2·σ_t / separation per √m driven), not
+from σ_θr and σ_θd.
+
+**The odometry motion model of Probabilistic Robotics** (Thrun, Burgard, Fox 2005,
+ch. 5.4, ``sample_motion_model_odometry``, Table 5.6): :class:`OdometryMotionModel`,
+settings :data:`PR_MODELS` (``pr_moderate``, ``pr_bad``) or any α.  A step is split
+into a turn, a straight line and a turn, δrot1 = atan2(dy, dx), δtrans = ‖(dx, dy)‖,
+δrot2 = dθ − δrot1 (:func:`odometry_increments`), each reported with zero-mean normal
+noise ε(v) of *variance* v (the book's convention):
+
+    δ̂rot1  = δrot1 − ε(α1·δrot1² + α2·δtrans²)
+    δ̂trans = (1 + s)·δtrans − ε(α3·δtrans² + α4·(δrot1² + δrot2²))
+    δ̂rot2  = δrot2 + b·|δtrans| − ε(α1·δrot2² + α2·δtrans²)
+
+with a distance scale error s and a yaw bias b (rad per metre driven) added to the
+book's model.  Driving backwards (|δrot1| > 90°) the book's formula would see a 180°
+turn: δrot1 is taken towards the reversed heading and δtrans negative (as the book's
+errata and most implementations do); a step shorter than 1 mm has no direction, so
+δrot1 counts as 0 (and δrot2 as dθ) in the variances.  Unlike the drift model the
+variances grow with the *square* of each step, so the noise depends on the spacing of
+the scans.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Dict, List, Optional, Tuple
+from dataclasses import dataclass, replace
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from . import se2
+
+DEFAULT_WHEEL_SEPARATION = 0.34   # m, urdf/myrobot.xacro's axle (the simulator reads its own robot's)
 
 
 @dataclass(frozen=True)
@@ -44,6 +73,8 @@ class OdometryDrift:
     translation_noise: float            # m/√m: σ per axis of the random translation error after 1 m
     rotation_noise_per_rotation: float  # rad/√rad: σ of the random heading error after turning 1 rad
     rotation_noise_per_distance: float  # rad/√m: σ of the random heading error after driving 1 m
+
+    model = "drift"
 
     def __post_init__(self):
         for key in ("translation_noise", "rotation_noise_per_rotation", "rotation_noise_per_distance"):
@@ -59,47 +90,237 @@ class OdometryDrift:
     def describe(self) -> str:
         """The level's numbers in the units people quote them in."""
         return ("odometry level '{}': distance scale error {:+.1%}, yaw drift {:+.2f} deg/m, random translation "
-                "sigma {:.3f} m per sqrt(m) driven (each axis), random heading sigma {:.2f} deg per sqrt(rad) turned "
+                "sigma {:.4f} m per sqrt(m) driven (each axis), random heading sigma {:.2f} deg per sqrt(rad) turned "
                 "and {:.2f} deg per sqrt(m) driven".format(
                     self.name, self.distance_scale_error, math.degrees(self.yaw_drift), self.translation_noise,
                     math.degrees(self.rotation_noise_per_rotation), math.degrees(self.rotation_noise_per_distance)))
 
-    def as_dict(self) -> Dict[str, float]:
-        return {"level": self.name, "distance_scale_error": self.distance_scale_error,
+    def as_dict(self) -> Dict[str, object]:
+        return {"level": self.name, "model": self.model, "distance_scale_error": self.distance_scale_error,
                 "yaw_drift_deg_per_m": math.degrees(self.yaw_drift), "translation_noise_m_per_sqrt_m": self.translation_noise,
                 "rotation_noise_deg_per_sqrt_rad": math.degrees(self.rotation_noise_per_rotation),
                 "rotation_noise_deg_per_sqrt_m": math.degrees(self.rotation_noise_per_distance)}
 
+    def wheel_noise(self, wheel_separation: float = DEFAULT_WHEEL_SEPARATION) -> Dict[str, float]:
+        """The simulator's wheel-level noise for this level (``sim.config.OdometryNoise``'s
+        fields): ``scale_error`` = s; ``radius_mismatch`` = b · ``wheel_separation`` [m]
+        (the right wheel's assumed radius relative to the left's, minus 1: it turns the
+        odometry by mismatch / separation rad per metre); ``wheel_slip_stddev`` = √2 · σ_t
+        [m/√m per wheel] (two independent wheels: the centre's distance then spreads by σ_t
+        per √m); ``yaw_drift`` 0 (the mismatch is the drift)."""
+        if not (math.isfinite(wheel_separation) and wheel_separation > 0):
+            raise ValueError("wheel_separation must be a positive number of metres, got {!r}".format(wheel_separation))
+        return {"wheel_slip_stddev": math.sqrt(2.0) * self.translation_noise, "yaw_drift": 0.0,
+                "scale_error": self.distance_scale_error, "radius_mismatch": self.yaw_drift * wheel_separation}
 
-# Wheel odometry on a good floor drifts by 1-2 % of the distance and about 0.5° per metre
-# (Borenstein & Feng's UMBmark figures for uncalibrated differential drives are of this
-# order); "bad" is several times that: a worn or slipping wheel, a carpet.
-MODERATE = OdometryDrift("moderate", distance_scale_error=0.015, yaw_drift=math.radians(0.5),
-                         translation_noise=0.01, rotation_noise_per_rotation=math.radians(1.0),
-                         rotation_noise_per_distance=math.radians(0.2))
-BAD = OdometryDrift("bad", distance_scale_error=0.05, yaw_drift=math.radians(2.0),
-                    translation_noise=0.03, rotation_noise_per_rotation=math.radians(3.0),
-                    rotation_noise_per_distance=math.radians(0.6))
-# No error at all: the log rewritten as a raw one (its clock made usable) with perfect odometry.
+    def corrupt(self, motions, rng: np.random.Generator) -> np.ndarray:
+        """The odometry's version of true relative motions ``motions`` (…, 3) (dx, dy [m] in
+        the robot's frame at the step's start, dθ [rad]).  Draws exactly ``motions.size``
+        standard normals from ``rng`` (in the order of ``motions``)."""
+        motions = se2.as_pose(motions)
+        draws = rng.standard_normal(motions.shape)
+        distance = np.hypot(motions[..., 0], motions[..., 1])
+        rotation = np.abs(motions[..., 2])
+        translation_sigma = self.translation_noise * np.sqrt(distance)
+        rotation_sigma = np.sqrt(self.rotation_noise_per_rotation ** 2 * rotation
+                                 + self.rotation_noise_per_distance ** 2 * distance)
+        scale = 1.0 + self.distance_scale_error
+        return np.stack([scale * motions[..., 0] + translation_sigma * draws[..., 0],
+                         scale * motions[..., 1] + translation_sigma * draws[..., 1],
+                         se2.wrap(motions[..., 2] + self.yaw_drift * distance + rotation_sigma * draws[..., 2])], -1)
+
+
+# The levels.  moderate is wheel odometry on a good floor (Borenstein & Feng's UMBmark
+# figures for uncalibrated differential drives are of this order): 1.5 % of distance and
+# 0.84°/m of heading (a 0.5 % radius difference on the simulator's 0.34 m axle), little
+# random slip; bad is about three times each (a worn or slipping wheel, a carpet); low a
+# good, calibrated robot.  The simulator's wheel noise is derived from these numbers
+# (OdometryDrift.wheel_noise), and they were chosen to keep its former levels (realistic:
+# slip 3 mm/√m per wheel, scale 1.5 %, mismatch 0.5 %) within 1 %.
 NONE = OdometryDrift("none", 0.0, 0.0, 0.0, 0.0, 0.0)
-LEVELS: Dict[str, OdometryDrift] = {NONE.name: NONE, MODERATE.name: MODERATE, BAD.name: BAD}
+LOW = OdometryDrift("low", distance_scale_error=0.0, yaw_drift=0.0005,
+                    translation_noise=0.0014, rotation_noise_per_rotation=math.radians(0.5),
+                    rotation_noise_per_distance=math.radians(0.1))
+MODERATE = OdometryDrift("moderate", distance_scale_error=0.015, yaw_drift=0.0147,
+                         translation_noise=0.0021, rotation_noise_per_rotation=math.radians(1.0),
+                         rotation_noise_per_distance=math.radians(0.2))
+BAD = OdometryDrift("bad", distance_scale_error=0.05, yaw_drift=0.044,
+                    translation_noise=0.007, rotation_noise_per_rotation=math.radians(3.0),
+                    rotation_noise_per_distance=math.radians(0.6))
+LEVELS: Dict[str, OdometryDrift] = {n.name: n for n in (NONE, LOW, MODERATE, BAD)}
+# Former names (the simulator's): accepted wherever a level is, reported by the new name.
+ALIASES: Dict[str, str] = {"ideal": "none", "realistic": "moderate"}
 
 
-def corrupt_motions(motions, noise: OdometryDrift, rng: np.random.Generator) -> np.ndarray:
-    """The odometry's version of true relative motions ``motions`` (…, 3) (dx, dy [m] in
-    the robot's frame at the step's start, dθ [rad]).  Draws exactly
-    ``motions.size`` standard normals from ``rng`` (in the order of ``motions``)."""
+# ----------------------------------------------------- Probabilistic Robotics' model
+MIN_DIRECTED_STEP = 1e-3   # m: a shorter step has no direction (δrot1 counts as 0 in the variances)
+
+
+def odometry_increments(motions) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(δrot1, δtrans, δrot2), each (…,), of relative motions (…, 3) (dx, dy [m] in the
+    robot's frame at the step's start, dθ [rad]): the book's turn, straight line, turn.
+    Backwards (|atan2(dy, dx)| > π/2) δrot1 points the reversed heading along the motion
+    and δtrans is negative.  (δtrans·cos δrot1, δtrans·sin δrot1, δrot1 + δrot2) is the
+    motion again."""
     motions = se2.as_pose(motions)
-    draws = rng.standard_normal(motions.shape)
-    distance = np.hypot(motions[..., 0], motions[..., 1])
-    rotation = np.abs(motions[..., 2])
-    translation_sigma = noise.translation_noise * np.sqrt(distance)
-    rotation_sigma = np.sqrt(noise.rotation_noise_per_rotation ** 2 * rotation
-                             + noise.rotation_noise_per_distance ** 2 * distance)
-    scale = 1.0 + noise.distance_scale_error
-    return np.stack([scale * motions[..., 0] + translation_sigma * draws[..., 0],
-                     scale * motions[..., 1] + translation_sigma * draws[..., 1],
-                     se2.wrap(motions[..., 2] + noise.yaw_drift * distance + rotation_sigma * draws[..., 2])], -1)
+    rot1 = np.arctan2(motions[..., 1], motions[..., 0])
+    trans = np.hypot(motions[..., 0], motions[..., 1])
+    backward = np.abs(rot1) > math.pi / 2
+    rot1 = np.where(backward, se2.wrap(rot1 - math.pi), rot1)
+    trans = np.where(backward, -trans, trans)
+    rot2 = se2.wrap(motions[..., 2] - rot1)
+    return rot1, trans, rot2
+
+
+@dataclass(frozen=True)
+class OdometryMotionModel:
+    """Probabilistic Robotics' odometry motion model (Table 5.6) with a yaw bias and a
+    distance scale error (see the module docstring).  ``alpha``: (α1, α2, α3, α4),
+    dimensionless (rotation from rotation, rotation from translation, translation from
+    translation, translation from rotation)."""
+
+    name: str
+    alpha: Tuple[float, float, float, float]
+    yaw_bias: float = 0.0               # rad per metre driven, + = to the left
+    distance_scale_error: float = 0.0   # fraction: δ̂trans = (1 + this)·δtrans before the noise
+
+    model = "pr"
+
+    def __post_init__(self):
+        alpha = tuple(float(a) for a in self.alpha)
+        if len(alpha) != 4 or not all(math.isfinite(a) and a >= 0 for a in alpha):
+            raise ValueError("OdometryMotionModel.alpha must be four non-negative numbers, got {!r}".format(self.alpha))
+        object.__setattr__(self, "alpha", alpha)
+        if not math.isfinite(self.yaw_bias):
+            raise ValueError("OdometryMotionModel.yaw_bias must be finite, got {!r}".format(self.yaw_bias))
+        if not (math.isfinite(self.distance_scale_error) and self.distance_scale_error > -1):
+            raise ValueError("OdometryMotionModel.distance_scale_error must be finite and exceed -1, got {!r}".format(
+                self.distance_scale_error))
+
+    @property
+    def yaw_drift(self) -> float:
+        """The systematic heading error per metre (the drift levels' name for it)."""
+        return self.yaw_bias
+
+    def describe(self) -> str:
+        return ("odometry model '{}' (Probabilistic Robotics, sample_motion_model_odometry): alpha {} (variance of "
+                "rot1 = a1 rot1^2 + a2 trans^2, trans = a3 trans^2 + a4 (rot1^2 + rot2^2), rot2 = a1 rot2^2 + a2 "
+                "trans^2), yaw bias {:+.4f} rad/m ({:+.2f} deg/m), distance scale error {:+.1%}".format(
+                    self.name, " ".join("{:g}".format(a) for a in self.alpha), self.yaw_bias,
+                    math.degrees(self.yaw_bias), self.distance_scale_error))
+
+    def as_dict(self) -> Dict[str, object]:
+        return {"level": self.name, "model": self.model, "alpha": list(self.alpha),
+                "yaw_bias_rad_per_m": self.yaw_bias, "yaw_drift_deg_per_m": math.degrees(self.yaw_bias),
+                "distance_scale_error": self.distance_scale_error}
+
+    def variances(self, motions) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The noise variances of (δrot1 [rad²], δtrans [m²], δrot2 [rad²]) for ``motions``."""
+        a1, a2, a3, a4 = self.alpha
+        rot1, trans, rot2 = odometry_increments(motions)
+        undirected = np.abs(trans) < MIN_DIRECTED_STEP
+        rot1 = np.where(undirected, 0.0, rot1)
+        rot2 = np.where(undirected, se2.wrap(se2.as_pose(motions)[..., 2]), rot2)
+        return (a1 * rot1 ** 2 + a2 * trans ** 2, a3 * trans ** 2 + a4 * (rot1 ** 2 + rot2 ** 2),
+                a1 * rot2 ** 2 + a2 * trans ** 2)
+
+    def sample_increments(self, motions, rng: np.random.Generator) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The reported (δ̂rot1, δ̂trans, δ̂rot2) of true ``motions`` (…, 3): draws exactly
+        ``motions.size`` standard normals from ``rng``, (rot1, trans, rot2) per step."""
+        motions = se2.as_pose(motions)
+        rot1, trans, rot2 = odometry_increments(motions)
+        var_rot1, var_trans, var_rot2 = self.variances(motions)
+        draws = rng.standard_normal(motions.shape)
+        return (rot1 - np.sqrt(var_rot1) * draws[..., 0],
+                (1.0 + self.distance_scale_error) * trans - np.sqrt(var_trans) * draws[..., 1],
+                rot2 + self.yaw_bias * np.abs(trans) - np.sqrt(var_rot2) * draws[..., 2])
+
+    def corrupt(self, motions, rng: np.random.Generator) -> np.ndarray:
+        """The odometry's version of true relative motions (…, 3), as :meth:`OdometryDrift.corrupt`."""
+        rot1, trans, rot2 = self.sample_increments(motions, rng)
+        return np.stack([trans * np.cos(rot1), trans * np.sin(rot1), se2.wrap(rot1 + rot2)], -1)
+
+
+def pr_model(alpha1: float, yaw_bias: float = 0.01, distance_scale_error: float = 0.01,
+             name: Optional[str] = None) -> OdometryMotionModel:
+    """The PR model with α = α1·(1, 0.2, 0.6, 0.2) (pr_moderate's proportions), yaw bias
+    and scale error as pr_moderate's unless given: the robustness sweep's models."""
+    alpha = tuple(round(f * alpha1, 12) for f in (1.0, 0.2, 0.6, 0.2))
+    return OdometryMotionModel(name or "pr_a{:g}".format(alpha1), alpha, yaw_bias, distance_scale_error)
+
+
+PR_MODERATE = pr_model(0.05, name="pr_moderate")       # α 0.05 0.01 0.03 0.01, 0.01 rad/m, +1 %
+PR_BAD = OdometryMotionModel("pr_bad", (0.10, 0.02, 0.06, 0.02), yaw_bias=0.03, distance_scale_error=0.03)
+PR_MODELS: Dict[str, OdometryMotionModel] = {PR_MODERATE.name: PR_MODERATE, PR_BAD.name: PR_BAD}
+
+OdometryModel = Union[OdometryDrift, OdometryMotionModel]
+MODELS: Dict[str, OdometryModel] = dict(LEVELS, **PR_MODELS)
+# Which target a model is held to: "moderate" (low, moderate, pr_moderate and gentler)
+# or "bad" (bad, pr_bad and anything rougher than pr_moderate).
+_BAD_CLASS = {"bad", "pr_bad"}
+
+
+def canonical_name(name: str) -> str:
+    """A level's or model's name with the aliases resolved; ValueError for an unknown one."""
+    name = ALIASES.get(name, name)
+    if name not in MODELS:
+        raise ValueError("unknown odometry level {!r}: one of {} (aliases: {})".format(
+            name, ", ".join(MODELS), ", ".join("{} = {}".format(a, c) for a, c in ALIASES.items())))
+    return name
+
+
+def resolve_level(name: str) -> OdometryDrift:
+    """One of :data:`LEVELS` by name or alias (``realistic`` → moderate); ValueError else."""
+    name = ALIASES.get(name, name)
+    if name not in LEVELS:
+        raise ValueError("unknown odometry level {!r}: one of {} (aliases: {})".format(
+            name, ", ".join(LEVELS), ", ".join("{} = {}".format(a, c) for a, c in ALIASES.items())))
+    return LEVELS[name]
+
+
+def resolve_model(name: str) -> OdometryModel:
+    """A level or PR setting of :data:`MODELS` by name or alias."""
+    return MODELS[canonical_name(name)]
+
+
+def severity(noise: OdometryModel) -> str:
+    """'moderate' or 'bad': the class whose target a model is held to (bad, pr_bad, and a
+    PR model with α1 above pr_moderate's are 'bad')."""
+    if noise.name in _BAD_CLASS:
+        return "bad"
+    if isinstance(noise, OdometryMotionModel) and noise.alpha[0] > PR_MODERATE.alpha[0] + 1e-12:
+        return "bad"
+    return "moderate"
+
+
+def customised(base: OdometryModel, alpha: Optional[Sequence[float]] = None, yaw_bias: Optional[float] = None,
+               distance_scale_error: Optional[float] = None) -> OdometryModel:
+    """``base`` with some numbers replaced (None: kept): ``alpha`` (a PR model's, or makes
+    one from a drift level's systematic numbers), ``yaw_bias`` [rad/m] (a drift level's
+    yaw drift), ``distance_scale_error``.  Named '<model>_custom' when anything changed."""
+    if alpha is None and yaw_bias is None and distance_scale_error is None:
+        return base
+    bias = base.yaw_drift if yaw_bias is None else float(yaw_bias)
+    scale = base.distance_scale_error if distance_scale_error is None else float(distance_scale_error)
+    if alpha is not None or isinstance(base, OdometryMotionModel):
+        alpha = tuple(alpha) if alpha is not None else base.alpha
+        return OdometryMotionModel("pr_custom", alpha, bias, scale)
+    return replace(base, name="drift_custom", yaw_drift=bias, distance_scale_error=scale)
+
+
+def corrupt_motions(motions, noise: OdometryModel, rng: np.random.Generator) -> np.ndarray:
+    """The odometry's version of true relative motions ``motions`` (…, 3) under ``noise``
+    (a level or a PR model): ``noise.corrupt(motions, rng)``."""
+    return noise.corrupt(motions, rng)
+
+
+def sample_motion_model_odometry(odometry_previous, odometry_current, pose, noise: OdometryModel,
+                                 rng: np.random.Generator) -> np.ndarray:
+    """The book's interface: a pose (…, 3) drawn after ``pose`` moved as the odometry
+    reported from ``odometry_previous`` to ``odometry_current`` (each (…, 3), the
+    odometry's own frame), with ``noise``."""
+    motion = se2.between(odometry_previous, odometry_current)
+    return se2.compose(pose, noise.corrupt(motion, rng))
 
 
 def integrate_motions(start, motions) -> np.ndarray:
@@ -114,7 +335,7 @@ def integrate_motions(start, motions) -> np.ndarray:
     return np.stack(poses, -2)
 
 
-def corrupt_poses(true_poses, noise: OdometryDrift, rng: np.random.Generator) -> np.ndarray:
+def corrupt_poses(true_poses, noise: OdometryModel, rng: np.random.Generator) -> np.ndarray:
     """Odometry (N, 3) along true robot poses (N, 3): it starts at the true first pose
     and integrates the corrupted true steps between consecutive poses."""
     true_poses = se2.as_pose(true_poses).reshape(-1, 3)
@@ -141,7 +362,7 @@ def scan_clock_usable(stamps, max_diff: float) -> bool:
 class CorruptionReport:
     """What :func:`corrupt_log` read and wrote."""
 
-    noise: OdometryDrift
+    noise: OdometryModel
     seed: int
     scans: int = 0
     odometry_messages: int = 0
@@ -164,7 +385,7 @@ class CorruptionReport:
                 "final_heading_error_deg": math.degrees(self.final_heading_error), "lines_written": self.lines_written}
 
 
-def corrupt_log(corrected_path: str, raw_path: str, truth_path: str, noise: OdometryDrift, seed: int,
+def corrupt_log(corrected_path: str, raw_path: str, truth_path: str, noise: OdometryModel, seed: int,
                 time_step: Optional[float] = None, max_diff: float = 0.01) -> CorruptionReport:
     """Turn a corrected CARMEN log into a raw one with drifting odometry, and write its
     ground truth.

@@ -3,7 +3,7 @@ odometry, the same route and seed, in-process (no ROS master), faster than real 
 and SLAM on recorded logs with drifting odometry.
 
     run_experiments                                   # the simulated worlds: docs/experiments.md + figures
-    run_experiments --worlds rooms --presets default --odometry realistic --no-write
+    run_experiments --worlds rooms --presets default --odometry moderate --no-write
     run_experiments --logs ../shared/datasets/*.log.gz  # the logs' section of docs/experiments.md
 """
 from __future__ import annotations
@@ -38,9 +38,9 @@ COLUMNS = [
 THESIS_PRESETS = ("thesis_unconstrained", "thesis_constrained", "thesis_stationary")
 # The default set of runs: the thesis's presets with perfect odometry (the true pose, as
 # Gazebo's diff drive plugin reports it by default: the thesis's setting), known_poses and
-# default (SLAM) with it and with the realistic and bad wheel odometry.
+# default (SLAM) with it and with the moderate (formerly realistic) and bad wheel odometry.
 DEFAULT_RUNS = [(preset, "world") for preset in THESIS_PRESETS] + \
-    [(preset, odometry) for odometry in ("world", "realistic", "bad") for preset in ("known_poses", "default")]
+    [(preset, odometry) for odometry in ("world", "moderate", "bad") for preset in ("known_poses", "default")]
 SIM_BEGIN, SIM_END = "<!-- simulated worlds: begin -->", "<!-- simulated worlds: end -->"
 LOGS_BEGIN, LOGS_END = "<!-- recorded logs: begin -->", "<!-- recorded logs: end -->"
 
@@ -112,7 +112,7 @@ def findings(rows: List[Dict[str, object]]) -> List[str]:
             if d["precision_5cm"] < s["precision_5cm"] - tolerance:
                 out.append("    (within 5 cm known_poses is lower: {} vs {}; see the note on corner cells)".format(
                     fmt(d["precision_5cm"], "{:.1%}"), fmt(s["precision_5cm"], "{:.1%}")))
-        for odometry in ("world", "ideal", "realistic", "bad"):
+        for odometry in ("world", "none", "ideal", "low", "moderate", "realistic", "bad"):
             k, slam = by.get((world, "known_poses", odometry)), by.get((world, "default", odometry))
             if k and slam:
                 out.append("  - {} odometry: known_poses (the odometry trusted) within 10 cm {}, ghosts {}, ATE {} m; "
@@ -129,11 +129,11 @@ def main(argv=None) -> int:
     p.add_argument("--worlds", nargs="+", default=list(WORLDS), choices=WORLDS)
     p.add_argument("--presets", nargs="+", choices=PRESETS,
                    help="presets to run (default: the thesis's with the true pose as odometry, known_poses and "
-                        "default with it and at realistic and bad odometry)")
+                        "default with it and at moderate and bad odometry)")
     p.add_argument("--odometry", nargs="+", choices=ODOMETRY + ("encoders",),
-                   help="odometry of the runs: world (the true pose, as the thesis's Gazebo), ideal (the wheel "
-                        "encoders without noise), low, realistic, bad (the simulator's levels); encoders = realistic "
-                        "(default: see --presets)")
+                   help="odometry of the runs: world (the true pose, as the thesis's Gazebo), none (the wheel "
+                        "encoders without noise), low, moderate, bad (the package's odometry levels; ideal and "
+                        "realistic: aliases of none and moderate); encoders = moderate (default: see --presets)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="runs in parallel (default: %(default)s)")
     p.add_argument("--output", default=DOC, help="markdown file to write (default: docs/experiments.md)")
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
     if args.presets is None and args.odometry is None:
         runs = list(DEFAULT_RUNS)
     else:
-        odometry = ["realistic" if o == "encoders" else o for o in (args.odometry or ["world"])]
+        odometry = ["moderate" if o == "encoders" else o for o in (args.odometry or ["world"])]
         runs = [(preset, o) for o in odometry for preset in (args.presets or PRESETS)]
     jobs = [(w, preset, args.seed, odometry, not args.no_write) for w in args.worlds for preset, odometry in runs]
     rows = []
@@ -262,8 +262,8 @@ def write_document(args, rows, table, notes) -> None:
         "the same route of its world (`config/routes/`) in the same in-process simulator and mapping code as the "
         "ROS nodes; `thesis_stationary` stops to scan every 1 m and at each waypoint (the thesis's protocol), "
         "the others drive continuously and turn on the spot at waypoints. *odometry*: `world` - the true pose (the "
-        "thesis's setting: Gazebo's diff drive reports it by default), `realistic`, `bad` - the simulator's wheel "
-        "odometry at those levels (README, \"Odometry levels\"). Scores: `ndt2d_mapping.metrics` "
+        "thesis's setting: Gazebo's diff drive reports it by default), `moderate` (formerly `realistic`), `bad` - the "
+        "simulator's wheel odometry at those levels (README, \"Odometry levels\"). Scores: `ndt2d_mapping.metrics` "
         "(README, \"Scoring maps\").".format(command, args.seed),
         "",
         table,

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any, Dict, Mapping, Tuple
 
 from ..errors import ConfigError
+from ..odometry_noise import ALIASES, DEFAULT_WHEEL_SEPARATION, LEVELS, resolve_level
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,9 @@ class DriveConfig:
 
 @dataclass(frozen=True)
 class OdometryNoise:
-    """Wheel odometry errors; all zero with ``ideal_odometry``.
+    """Wheel odometry errors; all zero with ``ideal_odometry``.  A named level
+    (``odometry_level``) sets them from ``ndt2d_mapping.odometry_noise.LEVELS``, the
+    package's one vocabulary (:func:`level_noise`).
 
     ``wheel_slip_stddev``: random error of each wheel's travel, m per √m travelled
     (a random walk: after s metres the error's std dev is wheel_slip_stddev·√s).
@@ -61,17 +64,25 @@ class OdometryNoise:
     radius_mismatch: float = 0.0
 
 
-# The odometry levels of `odometry_level` (sim.launch odometry_noise:=...).  realistic is
-# what wheel odometry on a real floor does: about 2 % distance error (1.5 % systematic
-# from the wheel radius, plus 3 mm/√m of random slip per wheel) and a systematic yaw
-# drift of about 0.8°/m from a 0.5 % difference between the wheels; bad is about three
-# times that (5 %, 2.5°/m, 1 cm/√m).
-ODOMETRY_LEVELS = {
-    "ideal": OdometryNoise(0.0, 0.0, 0.0, 0.0),
-    "low": OdometryNoise(0.002, 0.0005, 0.0, 0.0),
-    "realistic": OdometryNoise(0.003, 0.0, 0.015, 0.005),
-    "bad": OdometryNoise(0.01, 0.0, 0.05, 0.015),
-}
+def level_noise(name: str, wheel_separation: float = DEFAULT_WHEEL_SEPARATION) -> OdometryNoise:
+    """The wheel noise of odometry level ``name`` (none, low, moderate, bad, or the aliases
+    ideal, realistic) on a robot whose wheels are ``wheel_separation`` m apart:
+    ``OdometryDrift.wheel_noise`` (scale error = the level's distance scale error, radius
+    mismatch = its yaw drift × separation, per-wheel slip = √2 × its translation spread)."""
+    try:
+        drift = resolve_level(name)
+    except ValueError as error:
+        raise ConfigError("parameter 'odometry_level': {}".format(error)) from None
+    return OdometryNoise(**drift.wheel_noise(wheel_separation))
+
+
+# The odometry levels of `odometry_level` (sim.launch odometry_noise:=...) on the default
+# robot (0.34 m axle), by name and alias; the numbers live in odometry_noise.LEVELS.
+# moderate (formerly realistic) is what wheel odometry on a real floor does: 1.5 % of
+# distance systematic from the wheel radius, 3 mm/√m of random slip per wheel, and a
+# systematic yaw drift of 0.84°/m (a 0.5 % difference between the wheels); bad is about
+# three times that (5 %, 2.5°/m, 1 cm/√m).
+ODOMETRY_LEVELS = {name: level_noise(name) for name in tuple(LEVELS) + tuple(ALIASES)}
 
 
 GUI_CAMERAS = ("follow", "top", "free")
@@ -105,14 +116,24 @@ class SimulatorConfig:
     laser: LaserConfig = field(default_factory=LaserConfig)
     drive: DriveConfig = field(default_factory=DriveConfig)
     odometry_noise: OdometryNoise = field(default_factory=OdometryNoise)
-    odometry_level: str = ""                  # ideal | low | realistic | bad; empty: odometry_noise as given
+    odometry_level: str = ""                  # none | low | moderate | bad (ideal, realistic: aliases); empty: odometry_noise
+
+    def __post_init__(self):
+        # The former names are aliases: a config says which level it runs by its new name.
+        if self.odometry_level in ALIASES:
+            object.__setattr__(self, "odometry_level", ALIASES[self.odometry_level])
 
     @property
     def effective_noise(self) -> OdometryNoise:
-        perfect = self.ideal_odometry or self.odometry_source == "world"
-        if perfect:
-            return ODOMETRY_LEVELS["ideal"]
-        return ODOMETRY_LEVELS[self.odometry_level] if self.odometry_level else self.odometry_noise
+        """The odometry noise on the default robot (:meth:`noise_for` the one simulated)."""
+        return self.noise_for(DEFAULT_WHEEL_SEPARATION)
+
+    def noise_for(self, wheel_separation: float) -> OdometryNoise:
+        """The odometry noise to simulate on a robot whose wheels are ``wheel_separation``
+        m apart: none with ideal odometry or the true pose; the level's; else odometry_noise."""
+        if self.ideal_odometry or self.odometry_source == "world":
+            return OdometryNoise(0.0, 0.0, 0.0, 0.0)
+        return level_noise(self.odometry_level, wheel_separation) if self.odometry_level else self.odometry_noise
 
 
 def _check(name: str, value: Any, kind: type, minimum: float = None, exclusive: bool = False,
@@ -199,9 +220,10 @@ def simulator_config_from_dict(values: Mapping[str, Any]) -> SimulatorConfig:
         config = replace(config, spawn=spawn)
     config = replace(config, **sections)
     laser = config.laser
-    if config.odometry_level not in ("",) + tuple(ODOMETRY_LEVELS):
-        raise ConfigError("parameter 'odometry_level' must be one of {} (or empty for odometry_noise/*), got {!r}".format(
-            ", ".join(ODOMETRY_LEVELS), config.odometry_level))
+    if config.odometry_level not in ("",) + tuple(LEVELS):
+        raise ConfigError("parameter 'odometry_level' must be one of {} (aliases: {}; or empty for odometry_noise/*), "
+                          "got {!r}".format(", ".join(LEVELS), ", ".join("{} = {}".format(a, c) for a, c in ALIASES.items()),
+                                            config.odometry_level))
     if config.odometry_source not in ("encoders", "world"):
         raise ConfigError("parameter 'odometry_source' must be 'encoders' or 'world', got {!r}".format(
             config.odometry_source))

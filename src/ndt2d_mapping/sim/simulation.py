@@ -179,7 +179,7 @@ class Simulation(PyBulletClient):
         self.config = config
         self.geometry = geometry or read_drive_geometry(urdf_xml)
         self.spawn = tuple(spawn if spawn is not None else config.spawn)
-        self._noise = config.effective_noise
+        self._noise = config.noise_for(self.geometry.wheel_separation)   # a level: from this robot's axle
         self._pose_covariance_template = np.diag([0.0, 0.0, 1e6, 1e6, 1e6, 0.0])
         v_var = max(self._noise.wheel_slip_stddev ** 2 * 0.02, 1e-9)
         w_var = max(2 * v_var / self.geometry.wheel_separation ** 2, 1e-9)
