@@ -14,6 +14,7 @@
   <build_depend>python3-setuptools</build_depend>
   <test_depend>rostest</test_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
 
   <exec_depend>rospy</exec_depend>
   <exec_depend>roslaunch</exec_depend>
@@ -29,9 +30,18 @@
   <exec_depend>tf2_msgs</exec_depend>
   <exec_depend>rosbag</exec_depend>
   <exec_depend>robot_state_publisher</exec_depend>
+  <exec_depend>xacro</exec_depend>
+  <!-- Keys of rosdistro's rosdep/python.yaml.  On Noetic (Ubuntu 20.04) apt's numpy 1.17
+       and matplotlib 3.1 are older than the package needs (numpy >= 1.20): pip puts
+       the pinned releases of requirements.txt in front of them (docs/noetic.md). -->
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- pybullet and xacro come from PyPI (see requirements.txt): Debian has neither
-       pybullet nor a ROS 1 xacro. -->
+  <exec_depend>python3-tk</exec_depend>
+  <!-- A pip key: `pip install pybullet` (unpinned; requirements.txt pins 3.2.7). -->
+  <exec_depend>python3-pybullet-pip</exec_depend>
+  <!-- GTSAM's Python wheel (the pose graph) has no rosdep key: pip installs it from
+       requirements-nodeps.txt without its declared dependencies (docs/noetic.md).
+       Debian 12, where `make setup` runs, has no ROS xacro and no pybullet: there
+       tools/setup.sh takes both from PyPI and does not use rosdep. -->
 </package>
