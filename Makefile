@@ -2,7 +2,7 @@
 SHELL := /bin/bash
 ENV := source .build/env.sh &&
 
-.PHONY: setup test test38 unit rostest demo benchmark experiments clean help
+.PHONY: setup test test38 unit rostest demo benchmark experiments robustness clean help
 
 help:
 	@echo "make setup       install ROS 1 (if none), the venv and the catkin workspace"
@@ -12,6 +12,7 @@ help:
 	@echo "make test38      only that Python 3.8 run (docs/noetic.md)"
 	@echo "make benchmark   print the speed and memory figures quoted in the README"
 	@echo "make experiments regenerate docs/experiments.md (the thesis's experiments, scored)"
+	@echo "make robustness  SLAM on ../shared/datasets x 10 seeds x odometry models (hours; ROB_ARGS=--quick)"
 
 setup:
 	@bash tools/setup.sh
@@ -61,6 +62,9 @@ benchmark: setup
 
 experiments: setup
 	@$(ENV) python scripts/run_experiments $(EXP_ARGS)
+
+robustness: setup
+	@$(ENV) python scripts/robustness $(ROB_ARGS)
 
 clean:
 	rm -rf .build
