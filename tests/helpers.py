@@ -110,3 +110,15 @@ def scan_points_at(segments, pose, beams=720, fov=2 * math.pi, noise=0.0, rng=No
         ranges = ranges + rng.normal(0.0, noise, len(ranges))
     ok = np.isfinite(ranges)
     return np.column_stack([np.cos(angles[ok]) * ranges[ok], np.sin(angles[ok]) * ranges[ok]])
+
+
+def posed(records, latest: bool = False, window: float = 0.0):
+    """([(scan, laser poses)] of the reader's (scan, pose source) records whose source
+    gives poses, the number whose source does not) - what the front end would ask."""
+    out, missing = [], 0
+    for scan, source in records:
+        try:
+            out.append((scan, source.laser_poses(scan, latest, window)[0]))
+        except LookupError:
+            missing += 1
+    return out, missing

@@ -22,6 +22,7 @@ from ndt2d_mapping.errors import LogFormatError
 from ndt2d_mapping.nodes.bag_io import BagLog, bag_records, carmen_to_bag
 from ndt2d_mapping.nodes.conversions import quaternion_to_yaw, yaw_to_quaternion
 
+from helpers import posed
 from test_carmen import flaser_line, odom_line, param_line, write_log
 
 OFFSET = 0.2     # robot_frontlaser_offset of the generated logs
@@ -110,8 +111,8 @@ def test_carmen_to_bag_round_trip_with_tf(tmp_path):
 
     # Reading it back.
     blog = BagLog()
-    records = list(bag_records(bag_path, log=blog))
-    assert len(records) == 20 and blog.no_pose == 0 and blog.skipped == {} and blog.error is None
+    records, missing = posed(bag_records(bag_path, log=blog))
+    assert len(records) == 20 and missing == 0 and blog.skipped == {} and blog.error is None
     assert blog.messages == 61
     for (scan, poses), (ranges, pose, _, stamp) in zip(records, flasers):
         expected = ranges.astype(np.float32).astype(float)
@@ -131,7 +132,7 @@ def test_carmen_to_bag_with_odometry_poses(tmp_path):
     log_path = write_log(tmp_path / "run.log", lines)
     bag_path = str(tmp_path / "run.bag")
     carmen_to_bag(log_path, bag_path, pose="odometry", laser_topic="/front_scan", odom_topic="/wheels")
-    records = list(bag_records(bag_path))
+    records, _ = posed(bag_records(bag_path))
     assert len(records) == 5
     for (_, poses), (_, _, odom, _) in zip(records, parsed_flasers(lines)):
         # The odometry pose is the robot's centre: the laser 0.2 m ahead of it.
@@ -240,8 +241,8 @@ def test_odometry_poses_are_interpolated_per_beam(tmp_path, mount):
     path = tmp_path / "odom.bag"
     write_test_bag(path, static_mount=mount)
     log = BagLog()
-    records = list(bag_records(str(path), log=log))
-    assert len(records) == 10 and log.no_pose == 0
+    records, missing = posed(bag_records(str(path), log=log))
+    assert len(records) == 10 and missing == 0
     assert log.skipped == {"std_msgs/String": 3, "sensor_msgs/Imu": 3}
     odom_t = ODOM_T0 + 0.1 * np.arange(26)
     samples = np.array([odom_truth(t) for t in odom_t])
@@ -263,10 +264,10 @@ def test_scans_outside_the_odometry_have_no_pose(tmp_path):
     path = tmp_path / "odom.bag"
     write_test_bag(path, scans=15, odom_count=26)
     log = BagLog()
-    records = list(bag_records(str(path), log=log))
+    records, missing = posed(bag_records(str(path), log=log))
     # A scan is posed while its last beam (stamp + 0.1 s) is at most 0.05 s past 102.5 s:
     # stamps up to 102.45, i.e. k <= 10 (102.3); k = 11 (102.5) ends at 102.6: no pose.
-    assert len(records) == 11 and log.no_pose == 4
+    assert len(records) == 11 and missing == 4
 
 
 def test_bag_without_poses_or_scans(tmp_path):
@@ -294,15 +295,14 @@ def test_tf_without_the_fixed_frame_counts_scans_without_pose(tmp_path):
     bag_path = str(tmp_path / "run.bag")
     carmen_to_bag(log_path, bag_path)
     log = BagLog()
-    assert list(bag_records(bag_path, fixed_frame="map", log=log)) == []
-    assert log.no_pose == 3
+    assert posed(bag_records(bag_path, fixed_frame="map", log=log)) == ([], 3)
 
 
 # --------------------------------------------------------------------- broken bags
 def test_truncated_bag(tmp_path):
     full = tmp_path / "full.bag"
     write_test_bag(full, scans=40, chunk_threshold=2000)        # many small chunks
-    original = list(bag_records(str(full)))
+    original, _ = posed(bag_records(str(full)))
     assert len(original) == 40
     data = full.read_bytes()
     cut = tmp_path / "cut.bag"
@@ -315,7 +315,7 @@ def test_truncated_bag(tmp_path):
     # keep_partial: the complete chunks are read (the file is not touched), which hold a
     # prefix of the scans, each as in the full bag.
     log = BagLog()
-    kept = list(bag_records(str(cut), keep_partial=True, log=log))
+    kept, _ = posed(bag_records(str(cut), keep_partial=True, log=log))
     assert cut.read_bytes() == data[:len(data) // 2]
     assert 5 <= len(kept) < 40
     assert "not indexed" in log.error

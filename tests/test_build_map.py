@@ -9,7 +9,7 @@ import os
 
 import numpy as np
 
-from ndt2d_mapping.commands import build_map
+from ndt2d_mapping.commands import build_map, common
 from ndt2d_mapping.mapfile import load_map
 from ndt2d_mapping.nodes.bag_io import carmen_to_bag
 from ndt2d_mapping.sim.world import Footprint
@@ -186,6 +186,6 @@ def test_default_output():
 
 
 def test_json_safe():
-    out = build_map.json_safe({"a": np.float64(1.5), "b": [np.int64(3), float("nan")], "c": math.inf, "d": "x"})
+    out = common.json_safe({"a": np.float64(1.5), "b": [np.int64(3), float("nan")], "c": math.inf, "d": "x"})
     assert out == {"a": 1.5, "b": [3, None], "c": None, "d": "x"}
     assert type(out["b"][0]) is int

@@ -1,4 +1,4 @@
-"""Unit tests of ndt2d_mapping.carmen (and offline.carmen_records) on CARMEN logs written
+"""Unit tests of ndt2d_mapping.carmen (and carmen_scans) on CARMEN logs written
 by the tests: FLASER with 181 and 361 beams, ODOM, PARAM, skipped message types,
 comments, plain and gzipped files, malformed lines, truncated and corrupt gzip streams.
 No ROS master needed.
@@ -13,10 +13,9 @@ import os
 import numpy as np
 import pytest
 
-from ndt2d_mapping.carmen import (CarmenLog, CarmenOdom, CarmenScan, LaserGeometry, geometry_from_params, laser_pose,
-                                  read_carmen)
+from ndt2d_mapping.carmen import (CarmenLog, CarmenOdom, CarmenScan, LaserGeometry, carmen_scans, geometry_from_params,
+                                  laser_pose, read_carmen)
 from ndt2d_mapping.errors import LogFormatError
-from ndt2d_mapping.offline import carmen_records
 from ndt2d_mapping.scan import scan_points
 
 
@@ -290,11 +289,14 @@ def test_laser_pose_corrected_is_the_logged_pose_and_odometry_adds_the_mounting(
     assert laser_pose(record, "odometry", log.params, 0.0) == pytest.approx([3.0, -1.0, math.pi / 2])
     with pytest.raises(ValueError):
         laser_pose(record, "truth")
-    # carmen_records yields the same poses.
-    (scan, pose), = list(carmen_records(path))
-    assert pose == pytest.approx([1.0, 2.0, 0.5]) and scan.ranges.tolist() == [1.0, 2.0, 3.0]
-    (_, pose), = list(carmen_records(path, pose="odometry"))
-    assert pose == pytest.approx([3.0, -0.75, math.pi / 2])
+    # carmen_scans yields the same poses (a source that gives them to the front end), or none.
+    (scan, source), = list(carmen_scans(path))
+    assert source.laser_poses(scan, False, 0.0)[0] == pytest.approx([1.0, 2.0, 0.5])
+    assert scan.ranges.tolist() == [1.0, 2.0, 3.0]
+    (_, source), = list(carmen_scans(path, pose="odometry"))
+    assert source.laser_poses(scan, True, 0.0)[0] == pytest.approx([3.0, -0.75, math.pi / 2])
+    (_, source), = list(carmen_scans(path, pose="none"))
+    assert source is None
     with pytest.raises(ValueError):
-        list(carmen_records(path, pose="truth"))
+        list(carmen_scans(path, pose="truth"))
     assert os.path.isfile(path)

@@ -170,7 +170,7 @@ def test_evaluate_a_saved_map_against_its_world(runs, tmp_path, capsys):
 def test_evaluate_map_errors(runs, tmp_path, capsys):
     r = runs["default"]
     bare = tmp_path / "bare.yaml"
-    save_map(str(bare), r.session.grid, r.session.config)          # no trajectory
+    save_map(str(bare), r.session.grid, r.session.settings)        # no trajectory
     code, out, err = run([bare, "--world", "obstacles"], capsys)
     assert code == 2 and "bare.yaml" in err and "no trajectory" in err and out == ""
     code, _, err = run([tmp_path / "missing.yaml", "--world", "obstacles"], capsys)

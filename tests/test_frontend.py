@@ -1,8 +1,8 @@
-"""The data_handle node's pipeline without ROS: tf lookups faked from known poses,
-scans from a synthetic room; map -> odom, tilt, gating, localization, the initial pose,
-the node's parameters."""
+"""The node's path of a scan without ROS - the session's one front end with tf lookups
+faked from known poses (a LookupSource), scans from a synthetic room: map -> odom, tilt,
+a missing transform, localization, the initial pose, the node's parameters."""
 import math
-from dataclasses import replace
+import os
 
 import numpy as np
 import pytest
@@ -10,12 +10,13 @@ import pytest
 from helpers import cast_segments, furnished_room
 from ndt2d_mapping import se2
 from ndt2d_mapping.errors import ConfigError
-from ndt2d_mapping.mapping import load_preset
-from ndt2d_mapping.pipeline import LOCALIZATION, TILTED, PipelineConfig, ScanPipeline, node_config_from_dict
+from ndt2d_mapping.laser_poses import LookupSource
+from ndt2d_mapping.mapfile import load_map
+from ndt2d_mapping.nodes.params import parameter_tree, settings_from_params
 from ndt2d_mapping.poses import PoseHistory, PoseOutOfRange
+from ndt2d_mapping.presets import load_preset
 from ndt2d_mapping.scan import ScanData
-from ndt2d_mapping.session import MappingSession
-from ndt2d_mapping.slam.localizer import Localizer
+from ndt2d_mapping.session import Session
 
 MOUNT = (0.1, 0.0, 0.0)        # the laser in base_footprint
 ANGLES = -math.pi + np.arange(720) * (2 * math.pi / 720)
@@ -60,94 +61,108 @@ def drive():
     return 10.0 + 0.1 * np.arange(len(truth)), truth, np.array(odometry)
 
 
-def run(pipeline, stamps, truth, rng, world=None):
+def run(session, source, stamps, truth, rng, world=None):
     world = furnished_room() if world is None else world
-    return [pipeline.process(scan_at(world, pose, stamp, rng)) for stamp, pose in zip(stamps, truth)]
+    return [session.process(scan_at(world, pose, stamp, rng), source) for stamp, pose in zip(stamps, truth)]
 
 
-def test_slam_through_the_pipeline_publishes_the_correction(drive):
+def test_slam_through_the_front_end_publishes_the_correction(drive):
     stamps, truth, odometry = drive
-    session = MappingSession(load_preset("default"), "map")
-    pipeline = ScanPipeline(session, PipelineConfig(), FakeTf(stamps, odometry))
-    outcomes = run(pipeline, stamps, truth, np.random.default_rng(1))
+    session = Session(load_preset("default"), "map")
+    outcomes = run(session, LookupSource(FakeTf(stamps, odometry), "odom", "base_footprint"), stamps, truth,
+                   np.random.default_rng(1))
     assert all(o.reason is None for o in outcomes)
     poses = np.array([o.pose for o in outcomes])
     assert se2.distance(poses, truth).max() < 0.05           # the map frame holds the truth ...
     assert se2.distance(odometry[-1], truth[-1]) > 0.3       # ... the odometry drifted
     # map -> odom turns the odometry into the estimate: map pose = (map -> odom) ⊕ odometry pose.
-    np.testing.assert_allclose(se2.compose(np.array(pipeline.map_to_odom), odometry[-1]), outcomes[-1].pose,
-                               atol=1e-6)
-    # The robot (base frame) is the laser pose moved back by the mounting.
-    np.testing.assert_allclose(se2.compose(pipeline.robot_pose(), MOUNT), outcomes[-1].pose, atol=1e-9)
-    graph = pipeline.pose_graph()
+    np.testing.assert_allclose(se2.compose(session.backend.map_to_odom, odometry[-1]), outcomes[-1].pose, atol=1e-6)
+    np.testing.assert_allclose(outcomes[-1].odom_pose, odometry[-1], atol=1e-9)
+    graph = session.backend.pose_graph()
     assert graph is not None and len(graph[0]) >= 5 and all(kind in ("odometry", "loop") for _, _, kind in graph[1])
-    assert pipeline.changed_cells and pipeline.map_dirty
+    changes = session.backend.take_changes()
+    assert changes.reset and len(changes.slots) == len(session.grid.parametrised_slots()) > 0
+    assert not len(session.backend.take_changes().slots)           # taken once
     # Read while the worker is between a keyframe's pose and its edge (the demo's node died
     # of that: an edge to a pose the copied array did not hold yet), the graph is consistent.
-    estimator = session.mapper.estimator
+    estimator = session.backend.estimator
     count = len(estimator.graph.poses)
     estimator.graph.add_edge(count - 1, count, (0.5, 0.0, 0.0), np.eye(3) * 1e-4)
-    poses, edges = pipeline.pose_graph()
+    poses, edges = session.backend.pose_graph()
     assert len(poses) == count and len(edges) == len(graph[1])
     assert all(i < count and j < count for i, j, _ in edges)
 
 
 def test_tilted_scans_are_skipped_and_counted(drive):
     stamps, truth, odometry = drive
-    session = MappingSession(load_preset("known_poses"), "map")
-    pipeline = ScanPipeline(session, PipelineConfig(max_tilt=0.1), FakeTf(stamps, truth, tilted=[(12.0, 13.0)]))
-    outcomes = run(pipeline, stamps[:60], truth[:60], np.random.default_rng(2))
-    tilted = [o for o in outcomes if o.reason == TILTED]
+    session = Session(load_preset("known_poses", {"frontend.max_tilt": 0.1}), "map")
+    source = LookupSource(FakeTf(stamps, truth, tilted=[(12.0, 13.0)]), "odom", "base_footprint")
+    outcomes = run(session, source, stamps[:60], truth[:60], np.random.default_rng(2))
+    tilted = [o for o in outcomes if o.reason == "tilted"]
     assert len(tilted) == sum(1 for t in stamps[:60] if 12.0 <= t <= 13.0) > 5
-    assert session.mapper.stats.scans_skipped[TILTED] == len(tilted)
+    assert session.statistics()["scans_skipped"] == {"tilted": len(tilted)}
     # Presets that trust their poses: map -> odom is the identity.
-    assert pipeline.map_to_odom == (0.0, 0.0, 0.0)
+    assert tuple(session.backend.map_to_odom) == (0.0, 0.0, 0.0)
 
 
 def test_no_transform_is_a_counted_skip(drive):
     stamps, truth, _ = drive
-    session = MappingSession(load_preset("known_poses"), "map")
-    pipeline = ScanPipeline(session, replace(PipelineConfig(), odom_frame="elsewhere"), FakeTf(stamps, truth))
-    outcome = pipeline.process(scan_at(furnished_room(), truth[0], stamps[0], np.random.default_rng(0)))
-    assert outcome.reason == "no_pose" and pipeline.skipped == {"no_pose": 1}
+    session = Session(load_preset("known_poses"), "map")
+    source = LookupSource(FakeTf(stamps, truth), "elsewhere", "base_footprint")
+    outcome = session.process(scan_at(furnished_room(), truth[0], stamps[0], np.random.default_rng(0)), source)
+    assert outcome.reason == "no_pose" and session.statistics()["scans_skipped"] == {"no_pose": 1}
 
 
-def test_localization_from_an_offset_initial_pose(drive):
+def test_localization_from_an_offset_initial_pose(drive, tmp_path):
     stamps, truth, odometry = drive
-    mapped = MappingSession(load_preset("default"), "map")
-    run(ScanPipeline(mapped, PipelineConfig(), FakeTf(stamps, truth)), stamps, truth, np.random.default_rng(3))
-    points = mapped.mapper.estimator.map_points()
-    display = MappingSession(load_preset("known_poses"), "map")
-    localizer = Localizer(points, load_preset("default").slam.matcher())
-    pipeline = ScanPipeline(display, PipelineConfig(mode=LOCALIZATION), FakeTf(stamps, odometry), localizer=localizer)
-    # "2D Pose Estimate" of the base frame, 0.4 m and 12 deg off.
-    base = se2.compose(truth[0], se2.inverse(MOUNT))
-    pipeline.laser_frame = "laser"
-    pipeline.set_initial_pose(se2.compose(base, (0.4, -0.2, math.radians(12))), np.diag([0.25, 0.25, 0.07]))
-    outcomes = run(pipeline, stamps[:80], truth[:80], np.random.default_rng(4))
+    mapped = Session(load_preset("default"), "map")
+    run(mapped, LookupSource(FakeTf(stamps, truth), "odom", "base_footprint"), stamps, truth, np.random.default_rng(3))
+    path = str(tmp_path / "map.yaml")
+    mapped.save(path, png=False, occupancy=False)
+    session = Session(load_preset("default"), "map", load_map(path), mode="localization")
+    cells = len(session.grid)
+    # "2D Pose Estimate" of the laser, 0.4 m and 12 deg off.
+    assert session.backend.set_pose(se2.compose(truth[0], (0.4, -0.2, math.radians(12))),
+                                    np.diag([0.25, 0.25, 0.07])) is None
+    outcomes = run(session, LookupSource(FakeTf(stamps, odometry), "odom", "base_footprint"), stamps[:80], truth[:80],
+                   np.random.default_rng(4))
     errors = se2.distance(np.array([o.pose for o in outcomes]), truth[:80])
-    assert errors[3:].max() < 0.05 and localizer.status == "tracking"
-    assert len(display.grid) == 0                                  # localization adds nothing
-    np.testing.assert_allclose(se2.compose(np.array(pipeline.map_to_odom), odometry[79]), outcomes[-1].pose,
-                               atol=1e-6)
+    assert errors[3:].max() < 0.05 and session.statistics()["localization"]["status"] == "tracking"
+    assert len(session.grid) == cells and not session.backend.adds_to_map        # localization adds nothing
+    np.testing.assert_allclose(se2.compose(session.backend.map_to_odom, odometry[79]), outcomes[-1].pose, atol=1e-6)
 
 
-def test_node_parameters_are_checked():
-    config = node_config_from_dict({"mode": "mapping", "max_tilt": 0.1, "show_window": False})
-    assert config.max_tilt == 0.1 and config.map_frame == "map" and config.transform_publish_period == 0.05
-    for bad, message in [({"mode": "explore"}, "mode"), ({"max_tilt": -1}, "max_tilt"),
-                         ({"show_window": "yes"}, "show_window"), ({"mode": "localization"}, "map_file"),
-                         ({"colour": 3}, "unknown"), ({"transform_publish_period": float("nan")}, "period")]:
+def test_node_parameters_are_checked_and_named_as_ros_parameters():
+    config = settings_from_params({"mode": "mapping", "max_tilt": 0.1, "show_window": False,
+                                   "matcher": {"min_overlap": 0.4}, "loop_min_travel": 12.0})
+    assert config.frontend.max_tilt == 0.1 and config.node.map_frame == "map"
+    assert config.node.transform_publish_period == 0.05 and not config.node.show_window
+    assert config.matcher.min_overlap == 0.4 and config.loop_closure.min_travel == 12.0
+    tree = parameter_tree(config)            # what the node writes back to the parameter server
+    assert tree["map_frame"] == "map" and tree["matcher"]["min_overlap"] == 0.4 and "node" not in tree
+    assert settings_from_params(tree) == config
+    for bad, message in [({"mode": "explore"}, "'~mode'"), ({"max_tilt": -1}, "'~frontend/max_tilt'"),
+                         ({"show_window": "yes"}, "'~show_window'"), ({"mode": "localization"}, "'~map_file'"),
+                         ({"colour": 3}, "unknown.*'~colour'"), ({"transform_publish_period": float("nan")}, "period"),
+                         ({"matcher": {"min_overlap": 2}}, "'~matcher/min_overlap'"),
+                         ({"preset": "nowhere"}, "nowhere"),
+                         ({"publish_map_to_odom": False}, "publish_map_to_odom")]:
         with pytest.raises(ConfigError, match=message):
-            node_config_from_dict(bad)
-    with pytest.raises(ConfigError, match="publish_map_to_odom"):
-        ScanPipeline(MappingSession(load_preset("default"), "map"), PipelineConfig(publish_map_to_odom=False),
-                     lambda *a: (0, 0, 0, 0))
+            settings_from_params(bad)
+
+
+def test_relative_paths_resolve_against_the_launch_directory(tmp_path):
+    config = settings_from_params({"working_directory": str(tmp_path), "map_file": "maps/rooms.yaml",
+                                   "save_path": "~/x.yaml", "trajectory_file": "/abs/t.tum"})
+    assert config.node.map_file == str(tmp_path / "maps" / "rooms.yaml")
+    assert config.node.save_path == os.path.expanduser("~/x.yaml")
+    assert config.node.trajectory_file == "/abs/t.tum"
 
 
 def test_a_missing_base_frame_costs_one_lookup_not_one_per_scan(drive):
-    """The laser's mounting (base frame -> laser) missing from tf: the outputs fall back to
-    the laser's pose, and the lookup (a tf wait in the node) is not repeated every scan."""
+    """The laser's mounting (base frame -> laser) missing from tf: the pose source says why
+    (the node's outputs then give the laser's own pose), and the lookup (a tf wait in the
+    node) is not repeated every scan."""
     stamps, truth, odometry = drive
     tf = FakeTf(stamps, odometry)
     calls = []
@@ -158,10 +173,12 @@ def test_a_missing_base_frame_costs_one_lookup_not_one_per_scan(drive):
             raise PoseOutOfRange("tf knows no frame base_footprint")
         return tf(fixed, frame, t)
 
-    pipeline = ScanPipeline(MappingSession(load_preset("default"), "map"), PipelineConfig(), lookup)
-    for outcome in run(pipeline, stamps[:20], truth[:20], np.random.default_rng(3)):
+    source = LookupSource(lookup, "odom", "base_footprint")
+    session = Session(load_preset("default"), "map")
+    for outcome in run(session, source, stamps[:20], truth[:20], np.random.default_rng(3)):
         assert outcome.reason is None
-        np.testing.assert_allclose(pipeline.robot_pose(), pipeline.pose)    # the laser's own pose
+        with pytest.raises(PoseOutOfRange):
+            source.mounting("laser")
     assert calls.count(("base_footprint", "laser")) == 1
-    assert "base_footprint" in pipeline.mounting_problem
-    assert pipeline.robot_trajectory()[1].shape == (20, 3)
+    assert "base_footprint" in source.mounting_problem("laser")
+    assert session.backend.trajectory()[1].shape == (20, 3)

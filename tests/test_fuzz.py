@@ -29,11 +29,14 @@ from tf2_msgs.msg import TFMessage
 from ndt2d_mapping.carmen import CarmenLog, CarmenOdom, CarmenScan, read_carmen
 from ndt2d_mapping.errors import LogFormatError, MapFileError
 from ndt2d_mapping.mapfile import load_map
-from ndt2d_mapping.mapping import MappingConfig
+from ndt2d_mapping.presets import load_preset
 from ndt2d_mapping.nodes.bag_io import BagLog, bag_records
 from ndt2d_mapping.occupancy import occupancy_grid_size, raster_bounds
-from ndt2d_mapping.offline import build, carmen_records
-from ndt2d_mapping.session import MappingSession
+from ndt2d_mapping.carmen import carmen_scans
+from ndt2d_mapping.offline import build
+from ndt2d_mapping.mapfile import save_map
+from ndt2d_mapping.ndt import NDTGrid
+from ndt2d_mapping.session import Session
 from ndt2d_mapping.validation import ROS_TIME_MAX
 
 FUZZ = settings(max_examples=int(os.environ.get("FUZZ_EXAMPLES", "40")), deadline=None,
@@ -62,7 +65,7 @@ def _assert_finite_records(records):
 
 def _build_save_load(tmp_path, records, name):
     """Build a map from records; it saves and loads back, or there was nothing to map."""
-    session, report = build(MappingConfig(), records, name)
+    session, report = build(load_preset("known_poses"), records, name)
     path = tmp_path / (name + ".yaml")
     if os.path.exists(str(path)):
         os.unlink(str(path))
@@ -122,7 +125,7 @@ def test_carmen_reader_on_anything(tmp_path, lines, keep_partial):
         return
     _assert_finite_records(records)
     assert all(len(k) <= 40 for k in log.skipped) and len(log.skipped) <= 101
-    _build_save_load(tmp_path, carmen_records(str(path), keep_partial=True), "carmen")
+    _build_save_load(tmp_path, carmen_scans(str(path), keep_partial=True), "carmen")
 
 
 # ------------------------------------------------------------------ bags
@@ -187,9 +190,10 @@ def test_bag_reader_on_anything(tmp_path, messages, fixed_frame, keep_partial):
     except LogFormatError as error:
         assert str(path) in str(error)
         return
-    for scan, poses in records:
-        assert np.isfinite(np.asarray(poses)).all() and math.isfinite(scan.stamp)
-    _build_save_load(tmp_path, iter(records), "bag")
+    for scan, _ in records:
+        assert math.isfinite(scan.stamp)
+    session = _build_save_load(tmp_path, iter(records), "bag")
+    assert np.isfinite(session.backend.trajectory()[1]).all()      # every scan mapped had a finite pose
 
 
 @FUZZ
@@ -218,22 +222,21 @@ def test_bag_reader_on_damaged_bags(tmp_path, data, cut):
             records = list(bag_records(str(path), keep_partial=keep_partial, log=BagLog()))
         except LogFormatError:
             continue
-        for scan, poses in records:
-            assert np.isfinite(np.asarray(poses)).all()
+        session = _build_save_load(tmp_path, iter(records), "damaged")
+        assert np.isfinite(session.backend.trajectory()[1]).all()
 
 
 # ------------------------------------------------------------------ map files
 def _valid_map_text(tmp_path, mode="exact") -> str:
-    session = MappingSession(MappingConfig() if mode == "exact" else
-                             MappingConfig().__class__(ndt=MappingConfig().ndt.__class__(cell_update=mode,
-                                                                                          line_fit="pca")))
+    config = load_preset("known_poses", None if mode == "exact" else
+                         {"cells": {"cell_update": mode, "split_mixed_cells": False}})
+    grid = NDTGrid(config.cells)
     rng = np.random.default_rng(3)
-    session.mapper.grid.add_points(np.column_stack([rng.uniform(0, 3, 300), rng.uniform(0, 0.4, 300)]))
-    session.mapper.grid.update()
-    for x in np.linspace(0, 1, 5):
-        session.record_pose((x, 0.5, 0.1))
+    grid.add_points(np.column_stack([rng.uniform(0, 3, 300), rng.uniform(0, 0.4, 300)]))
+    grid.update()
     path = tmp_path / "valid_{}.yaml".format(mode)
-    session.save(str(path), png=False, occupancy=False, force=True)
+    trajectory = np.column_stack([np.linspace(0, 1, 5), np.full(5, 0.5), np.full(5, 0.1)])
+    save_map(str(path), grid, config, trajectory=trajectory, force=True)
     return path.read_text()
 
 
@@ -279,14 +282,14 @@ def _load_or_refuse(tmp_path, text, name="fuzz.yaml"):
     cells = loaded.grid.parameters()
     assert np.isfinite(cells.mean).all() and np.isfinite(cells.covariance).all()
     assert np.isfinite(loaded.trajectory).all()
-    bounds, _ = raster_bounds(cells, 0.05, loaded.config.ellipse_sigma, 1_000_000,
+    bounds, _ = raster_bounds(cells, 0.05, loaded.config.cells.ellipse_sigma, 1_000_000,
                               loaded.trajectory[:, :2] if len(loaded.trajectory) else None)
     if bounds is not None:
         width, height = occupancy_grid_size(bounds, 0.05)
         assert width * height <= 1_000_000 + 2 * (width + height)
     # What loads can be saved again, and loads back the same.
     again = tmp_path / ("again_" + name)
-    MappingSession.continue_from(str(path), loaded.config).save(str(again), png=False, occupancy=False, force=True)
+    Session.open(loaded.config, str(path)).save(str(again), png=False, occupancy=False, force=True)
     assert len(load_map(str(again)).grid) == len(loaded.grid)
     return loaded
 

@@ -23,9 +23,9 @@ from tf2_msgs.msg import TFMessage
 
 from ndt2d_mapping.errors import WriteRefused
 from ndt2d_mapping.mapfile import load_map, save_map
-from ndt2d_mapping.mapping import MappingConfig
+from ndt2d_mapping.presets import load_preset
 from ndt2d_mapping.nodes.conversions import yaw_to_quaternion
-from ndt2d_mapping.session import MappingSession
+from ndt2d_mapping.session import Session
 
 from test_build_map import room_log
 from test_carmen import flaser_line, write_log
@@ -122,7 +122,9 @@ def test_a_scan_tf2_cannot_take_does_not_abort_build_map(tmp_path):
     assert returncode == 0 and code == 0, "rc {} / {}: {}".format(returncode, code, err[-2000:])
     summary = json.loads(out)
     assert summary["map"]["scans_used"] == 20
-    assert sum(summary["invalid_records"].values()) == 3
+    # Refused by the front end's checks (before any time reaches tf2), counted once.
+    assert summary["map"]["scans_skipped"] == {"bad_time": 2, "bad_header": 1}    # NaN: not a number
+    assert summary["map"]["scans_received"] == 23
     assert len(load_map(str(tmp_path / "m.yaml")).grid) > 0
 
 
@@ -231,7 +233,7 @@ def test_unusable_input_exits_2_and_leaves_the_map(tmp_path, make_input):
 def test_an_empty_map_never_replaces_one_with_cells(tmp_path):
     target = good_map(tmp_path)
     before = digest(target)
-    empty = MappingSession(MappingConfig())
+    empty = Session(load_preset("known_poses"))
     with pytest.raises(WriteRefused, match="empty"):
         empty.save(str(target), png=False)
     assert digest(target) == before
@@ -268,8 +270,8 @@ def test_a_symlink_target_is_not_written_through(tmp_path):
     victim.write_text("precious\n")
     link = tmp_path / "map.yaml"
     os.symlink(str(victim), str(link))
-    session = MappingSession(MappingConfig())
-    session.mapper.grid.add_points(np.array([[0.1, 0.1]] * 10))
+    session = Session(load_preset("known_poses"))
+    session.grid.add_points(np.array([[0.1, 0.1]] * 10))
     with pytest.raises(WriteRefused, match="symbolic link"):
         session.save(str(link), png=False, occupancy=False)
     assert victim.read_text() == "precious\n" and os.path.islink(str(link))
@@ -310,9 +312,9 @@ class LaserScanBytes:
 
 def test_temporaries_of_a_killed_save_are_removed(tmp_path):
     """Issue 10.6: the temporary file of an interrupted PNG save was left behind."""
-    session = MappingSession(MappingConfig())
-    session.mapper.grid.add_points(np.random.default_rng(0).uniform(0, 2, (400, 2)))
-    session.mapper.grid.update()
+    session = Session(load_preset("known_poses"))
+    session.grid.add_points(np.random.default_rng(0).uniform(0, 2, (400, 2)))
+    session.grid.update()
     target = tmp_path / "m.yaml"
     # What a save killed half way leaves: one temporary per file, from a process gone.
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
@@ -333,11 +335,11 @@ def test_a_killed_png_save_leaves_no_half_png_and_no_temporary_after_the_next_sa
         import matplotlib; matplotlib.use("Agg")
         import numpy as np
         from ndt2d_mapping import safe_write
-        from ndt2d_mapping.mapping import MappingConfig
-        from ndt2d_mapping.session import MappingSession
-        session = MappingSession(MappingConfig())
-        session.mapper.grid.add_points(np.random.default_rng(0).uniform(0, 2, (400, 2)))
-        session.mapper.grid.update()
+        from ndt2d_mapping.presets import load_preset
+        from ndt2d_mapping.session import Session
+        session = Session(load_preset("known_poses"))
+        session.grid.add_points(np.random.default_rng(0).uniform(0, 2, (400, 2)))
+        session.grid.update()
         real = safe_write.check_png
         def killed(path):          # the PNG is written, not yet renamed: die here
             os.kill(os.getpid(), signal.SIGKILL)
@@ -349,9 +351,9 @@ def test_a_killed_png_save_leaves_no_half_png_and_no_temporary_after_the_next_sa
     assert process.returncode == -9
     assert any(n.endswith(".tmp") for n in os.listdir(str(tmp_path)))   # what the kill left
     assert not (tmp_path / "m.png").exists()
-    session = MappingSession(MappingConfig())
-    session.mapper.grid.add_points(np.random.default_rng(0).uniform(0, 2, (400, 2)))
-    session.mapper.grid.update()
+    session = Session(load_preset("known_poses"))
+    session.grid.add_points(np.random.default_rng(0).uniform(0, 2, (400, 2)))
+    session.grid.update()
     session.save(str(target))
     assert [n for n in os.listdir(str(tmp_path)) if n.endswith(".tmp")] == []
     assert (tmp_path / "m.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -381,14 +383,14 @@ def test_a_full_disk_leaves_the_old_map(tmp_path):
                       stderr=subprocess.DEVNULL).returncode != 0:
         pytest.skip("cannot mount a tmpfs here")
     try:
-        session = MappingSession(MappingConfig())
-        session.mapper.grid.add_points(np.array([[0.1, 0.1]] * 10))
-        session.mapper.grid.update()
+        session = Session(load_preset("known_poses"))
+        session.grid.add_points(np.array([[0.1, 0.1]] * 10))
+        session.grid.update()
         target = mount / "m.yaml"
         session.save(str(target), png=False, occupancy=False)
         before = digest(target)
-        session.mapper.grid.add_points(np.random.default_rng(0).uniform(-200, 200, (20000, 2)))
-        session.mapper.grid.update()
+        session.grid.add_points(np.random.default_rng(0).uniform(-200, 200, (20000, 2)))
+        session.grid.update()
         with pytest.raises(OSError):
             session.save(str(target), png=False, occupancy=False)
         assert digest(target) == before

@@ -139,10 +139,11 @@ def test_smoothed_lookups_and_odometry_agree_and_missing_samples_are_left_out():
 def test_deskew_window_is_checked():
     import pytest
     from ndt2d_mapping.errors import ConfigError
-    from ndt2d_mapping.mapping import load_preset
+    from ndt2d_mapping.presets import load_preset
 
-    assert load_preset("default").deskew_window == 0.0 and load_preset("default", {"deskew_window": 0.3}).deskew_window == 0.3
-    for bad in (-0.1, 3.0, float("nan"), True, "0.3"):
+    assert load_preset("default").frontend.deskew_window == 0.0
+    assert load_preset("default", {"deskew_window": 0.3}).frontend.deskew_window == 0.3
+    for bad in (-0.1, 3.0, float("nan"), True, "three"):
         with pytest.raises(ConfigError, match="deskew_window"):
             load_preset("default", {"deskew_window": bad})
 
@@ -163,7 +164,7 @@ def test_smoothing_at_the_end_of_a_bag_uses_no_held_samples():
 def test_a_window_too_short_for_a_fit_is_refused():
     import pytest
     from ndt2d_mapping.errors import ConfigError
-    from ndt2d_mapping.mapping import load_preset
+    from ndt2d_mapping.presets import load_preset
 
     with pytest.raises(ConfigError, match="0.2 to 2 s"):
         load_preset("default", {"deskew_window": 0.1})

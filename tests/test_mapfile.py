@@ -13,15 +13,17 @@ import yaml
 import ndt2d_mapping.mapfile as mapfile
 from ndt2d_mapping.errors import MapFileError
 from ndt2d_mapping.mapfile import load_map, save_map
-from ndt2d_mapping.mapping import MappingConfig
+from ndt2d_mapping.frontend import FrontEndConfig
+from ndt2d_mapping.presets import Settings
 from ndt2d_mapping.ndt import NDTConfig, NDTGrid
 
 MODES = {"exact": "pca", "thesis": "least_squares", "window": "pca"}
 
 
-def config_for(mode, **ndt) -> MappingConfig:
-    return MappingConfig(ndt=NDTConfig(cell_update=mode, line_fit=MODES[mode], window_size=3, **ndt),
-                         preset="test_" + mode)
+def config_for(mode, **ndt) -> Settings:
+    ndt.setdefault("split_mixed_cells", False)
+    return Settings(backend="known_poses", preset="test_" + mode,
+                    cells=NDTConfig(cell_update=mode, line_fit=MODES[mode], window_size=3, **ndt)).validate()
 
 
 def wall_batch(rng, n=120):
@@ -51,7 +53,7 @@ def assert_same_parameters(a: NDTGrid, b: NDTGrid, atol=1e-12):
 def saved_map(tmp_path, mode, seed=1, batches=4, name="map.yaml"):
     rng = np.random.default_rng(seed)
     config = config_for(mode)
-    grid = NDTGrid(config.ndt)
+    grid = NDTGrid(config.cells)
     data = [wall_batch(rng) for _ in range(batches)]
     feed(grid, data)
     grid.add_points(wall_batch(rng, 9))   # some points left pending in thesis/window cells
@@ -87,7 +89,7 @@ def test_exact_round_trip_then_more_points_equals_numpy(tmp_path):
     rng = np.random.default_rng(2)
     config = config_for("exact")
     first, second = rng.uniform(-1.0, 1.0, (800, 2)), rng.uniform(-1.0, 1.0, (800, 2))
-    grid = NDTGrid(config.ndt)
+    grid = NDTGrid(config.cells)
     grid.add_points(first)
     path = str(tmp_path / "exact.yaml")
     save_map(path, grid, config)
@@ -108,7 +110,7 @@ def test_exact_round_trip_then_more_points_equals_numpy(tmp_path):
 def test_numbers_without_a_decimal_point_round_trip(tmp_path, mode):
     # repr(1e-05) is '1e-05', which YAML 1.1 (PyYAML) reads as a string, not a number.
     config = config_for(mode, min_points=2)
-    grid = NDTGrid(config.ndt)
+    grid = NDTGrid(config.cells)
     grid.add_points(np.array([[1e-05, 0.3], [1e-05, 0.3]]))      # μ = 2e-05 / 2 = 1e-05 exactly
     grid.update()
     grid.add_points(np.array([[0.75, 1e-05], [-2e-05, 0.1]]))   # cells (1, 0), (−1, 0); pending in thesis / window
@@ -130,7 +132,7 @@ def test_straight_walls_with_singular_covariance_load(tmp_path):
     config = config_for("exact")
     path = str(tmp_path / "wall.yaml")
     for _ in range(30):
-        grid = NDTGrid(config.ndt)
+        grid = NDTGrid(config.cells)
         y = rng.uniform(0.0, 0.5)
         grid.add_points(np.column_stack([rng.uniform(0.01, 0.49, 20), np.full(20, y)]))
         grid.add_points(np.column_stack([np.full(20, y + 1.0), rng.uniform(0.01, 0.49, 20)]))
@@ -142,7 +144,7 @@ def test_straight_walls_with_singular_covariance_load(tmp_path):
 def test_empty_map_round_trip(tmp_path, mode):
     config = config_for(mode)
     path = str(tmp_path / "empty.yaml")
-    save_map(path, NDTGrid(config.ndt), config)
+    save_map(path, NDTGrid(config.cells), config)
     loaded = load_map(path)
     assert len(loaded.grid) == 0 and len(loaded.grid.parameters()) == 0
     loaded.grid.add_points(np.array([[0.1, 0.1]] * 6))
@@ -313,13 +315,14 @@ def test_truncated_file_is_refused_or_complete(tmp_path, mode):
 def test_continuing_with_an_incompatible_config_refused(tmp_path):
     path, _, config, _ = saved_map(tmp_path, "exact")
     with pytest.raises(MapFileError) as info:
-        load_map(path, expect=MappingConfig(ndt=NDTConfig(cell_size=0.25)))
+        load_map(path, expect=Settings(cells=NDTConfig(cell_size=0.25)))
     assert "cell_size" in str(info.value) and path in str(info.value)
     with pytest.raises(MapFileError) as info:
-        load_map(path, expect=MappingConfig(ndt=NDTConfig(cell_update="thesis", line_fit="pca")))
+        load_map(path, expect=Settings(backend="known_poses", cells=NDTConfig(cell_update="thesis", line_fit="pca",
+                                                                              split_mixed_cells=False)))
     assert "cell_update" in str(info.value) and "cannot be continued" in str(info.value)
     # Another line fit or gating does not change the stored state: accepted.
-    other = MappingConfig(ndt=NDTConfig(line_fit="least_squares"), gating="no_rotation")
+    other = Settings(cells=NDTConfig(line_fit="least_squares"), frontend=FrontEndConfig(gating="no_rotation"))
     assert len(load_map(path, expect=other).grid) > 0
 
 

@@ -11,9 +11,10 @@ from helpers import furnished_room
 from ndt2d_mapping import se2
 from ndt2d_mapping.errors import MapFileError
 from ndt2d_mapping.mapfile import load_map
-from ndt2d_mapping.mapping import load_preset
+from ndt2d_mapping.laser_poses import FixedSource
+from ndt2d_mapping.presets import load_preset
 from ndt2d_mapping.scan import ScanData
-from ndt2d_mapping.session import MappingSession
+from ndt2d_mapping.session import Session
 
 
 def scans_of(world, poses, seed=0):
@@ -28,10 +29,9 @@ def scans_of(world, poses, seed=0):
 
 
 def slam_session(poses, odometry):
-    session = MappingSession(load_preset("default"), "map")
+    session = Session(load_preset("default"), "map")
     for scan, odom in zip(scans_of(furnished_room(), poses), odometry):
-        assert session.mapper.integrate(scan, odom) is None
-        session.record_pose(session.mapper.last_pose)
+        assert session.process(scan, FixedSource(odom)).reason is None
     return session
 
 
@@ -52,7 +52,7 @@ def test_keyframes_and_pose_graph_round_trip(tmp_path, route):
     text = open(path).read()
     assert re.search(r"^version: 2$", text, re.M) and "keyframe_points:" in text and "edges:" in text
     loaded = load_map(path)
-    state, saved = loaded.slam_state, session.mapper.estimator.state()
+    state, saved = loaded.slam_state, session.backend.state()
     assert loaded.version == 2 and state is not None
     np.testing.assert_allclose(state["poses"], saved["poses"], atol=1e-12)
     np.testing.assert_array_equal(state["point_counts"], saved["point_counts"])
@@ -71,10 +71,11 @@ def test_a_session_continues_a_saved_slam_map(tmp_path, route):
     path = str(tmp_path / "first.yaml")
     first.save(path, png=False, occupancy=False)
     old_cells = first.grid.parameters()
-    session = MappingSession.continue_from(path, load_preset("default"), "map")
+    session = Session.open(load_preset("default"), path, frame_id="map")
     for scan, odom in zip(list(scans_of(furnished_room(), truth))[half:], odometry[half:]):
-        assert session.mapper.integrate(scan, odom) is None
-    stamps, poses = session.mapper.trajectory()
+        assert session.process(scan, FixedSource(odom)).reason is None
+    session.update_map()
+    stamps, poses = session.backend.trajectory()
     assert se2.distance(poses, truth[half:]).max() < 0.05
     cells = session.grid.parameters()
     old = {tuple(i) for i in old_cells.index}
@@ -85,21 +86,21 @@ def test_a_session_continues_a_saved_slam_map(tmp_path, route):
 
 def test_slam_cannot_continue_a_map_without_keyframes(tmp_path, route):
     truth, _ = route
-    known = MappingSession(load_preset("known_poses"), "map")
+    known = Session(load_preset("known_poses"), "map")
     for scan, pose in zip(scans_of(furnished_room(), truth[:20]), truth[:20]):
-        known.mapper.integrate(scan, pose)
+        known.process(scan, FixedSource(pose))
     path = str(tmp_path / "known.yaml")
     known.save(path, png=False, occupancy=False)
     assert load_map(path).slam_state is None
     with pytest.raises(MapFileError, match="no keyframes"):
-        MappingSession.continue_from(path, load_preset("default"), "map")
+        Session.open(load_preset("default"), path, frame_id="map")
 
 
 def test_version_1_files_still_load(tmp_path, route):
     truth, _ = route
-    known = MappingSession(load_preset("known_poses"), "map")
+    known = Session(load_preset("known_poses"), "map")
     for scan, pose in zip(scans_of(furnished_room(), truth[:20]), truth[:20]):
-        known.mapper.integrate(scan, pose)
+        known.process(scan, FixedSource(pose))
     path = tmp_path / "v1.yaml"
     known.save(str(path), png=False, occupancy=False)
     text = path.read_text().replace("version: 2", "version: 1")
@@ -140,7 +141,7 @@ def test_base64_keyframe_lines_have_their_own_size_budget(tmp_path, route, monke
     tables = len(data) - blobs
     monkeypatch.setattr(mapfile, "MAX_MAP_FILE_BYTES", tables + 100)
     monkeypatch.setattr(mapfile, "MAX_MAP_BLOB_BYTES", blobs)
-    assert len(load_map(path).slam_state["poses"]) == len(session.mapper.estimator.keyframes)
+    assert len(load_map(path).slam_state["poses"]) == session.statistics()["slam"]["keyframes"]
     # Bytes that are not base64 lines count against the tables' limit, whatever room is
     # left in the other.
     monkeypatch.setattr(mapfile, "MAX_MAP_BLOB_BYTES", 2 * blobs)
@@ -159,15 +160,16 @@ def test_the_slam_mapper_stops_growing_at_what_a_file_holds(route):
     """Beyond the keyframe budget scans are skipped as map_full (never a map too large
     to save)."""
     truth, odometry = route
-    session = MappingSession(load_preset("default"), "map")
-    mapper = session.mapper
-    mapper.max_keyframe_bytes = 30_000
-    reasons = [mapper.integrate(scan, odom) for scan, odom in zip(scans_of(furnished_room(), truth), odometry)]
+    session = Session(load_preset("default"), "map")
+    session.backend.max_keyframe_bytes = 30_000
+    reasons = [session.process(scan, FixedSource(odom)).reason
+               for scan, odom in zip(scans_of(furnished_room(), truth), odometry)]
     assert "map_full" in reasons
     full = reasons.index("map_full")
     assert all(r == "map_full" for r in reasons[full:])
-    assert mapper.estimator.keyframes.nbytes >= 30_000 > mapper.estimator.keyframes.nbytes - 8_056
-    assert mapper.stats.scans_skipped.get("map_full") == len(reasons) - full
+    stored = session.statistics()["slam"]["keyframe_bytes"]
+    assert stored >= 30_000 > stored - 8_056
+    assert session.statistics()["scans_skipped"].get("map_full") == len(reasons) - full
 
 
 def test_a_long_path_is_thinned_in_the_file(tmp_path, monkeypatch):
@@ -175,7 +177,7 @@ def test_a_long_path_is_thinned_in_the_file(tmp_path, monkeypatch):
     from ndt2d_mapping.ndt import NDTGrid
 
     config = load_preset("known_poses")
-    grid = NDTGrid(config.ndt)
+    grid = NDTGrid(config.cells)
     grid.add_points(np.random.default_rng(0).uniform(0, 5, (500, 2)))
     monkeypatch.setattr(mapfile, "MAX_FILE_TRAJECTORY_ROWS", 1000)
     path = np.column_stack([np.linspace(0, 100, 4321), np.zeros(4321), np.zeros(4321)])

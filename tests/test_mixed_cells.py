@@ -12,11 +12,12 @@ import yaml
 
 from ndt2d_mapping.errors import ConfigError, MapFileError
 from ndt2d_mapping.mapfile import load_map, save_map
-from ndt2d_mapping.mapping import load_preset
+from ndt2d_mapping.presets import load_preset
 from ndt2d_mapping.ndt import NDTConfig, NDTGrid
 from ndt2d_mapping.ndt.score import CellLookup
 
 SPLIT = NDTConfig(split_mixed_cells=True)
+WHOLE = NDTConfig(split_mixed_cells=False)    # one Gaussian per cell
 
 
 def grid_of(points, config=SPLIT, chunks=5, seed=0):
@@ -56,7 +57,7 @@ def test_quarter_statistics_equal_numpy_and_sum_to_the_cell():
     rng = np.random.default_rng(3)
     points = rng.uniform(-2.0, 2.0, (3000, 2))
     grid = grid_of(points, chunks=9)
-    plain = grid_of(points, NDTConfig(), chunks=9)
+    plain = grid_of(points, WHOLE, chunks=9)
     # The cells are the same as without quarters (their own sums are unchanged) ...
     np.testing.assert_allclose(grid._sums[:len(grid)], plain._sums[:len(plain)], atol=1e-9)
     assert np.array_equal(grid._n_seen[:len(grid)], plain._n_seen[:len(plain)])
@@ -88,7 +89,7 @@ def test_two_chair_legs_in_one_cell_become_two_ellipses_at_the_legs():
     rng = np.random.default_rng(1)
     legs = [(0.1, 0.2), (0.4, 0.2)]                      # both in cell (0, 0), quarters 0 and 2
     points = np.vstack([blob(rng, legs[0]), blob(rng, legs[1])])
-    whole = grid_of(points, NDTConfig()).parameters()
+    whole = grid_of(points, WHOLE).parameters()
     assert len(whole) == 1 and np.linalg.norm(whole.mean[0] - (0.25, 0.2)) < 0.01   # between the legs
     cells = grid_of(points).parameters()
     assert len(cells) == 2 and cells.split == 1 and sorted(cells.part.tolist()) == [0, 2]
@@ -114,7 +115,7 @@ def test_a_single_surface_stays_one_ellipse(surface):
         points = np.column_stack([-1.75 + 2.0 * np.cos(a), 0.25 + 2.0 * np.sin(a)]) + rng.normal(0, 0.01, (600, 2))
     cells = grid_of(points).parameters()
     assert cells.split == 0 and (cells.part == -1).all()
-    plain = grid_of(points, NDTConfig()).parameters()
+    plain = grid_of(points, WHOLE).parameters()
     np.testing.assert_allclose(cells.mean, plain.mean, atol=1e-12)
 
 
@@ -124,7 +125,7 @@ def test_a_corner_is_drawn_as_its_two_walls():
     rng = np.random.default_rng(4)
     points = np.vstack([wall(rng, (0.0, 0.075), (0.425, 0.075), n=600), wall(rng, (0.425, 0.075), (0.425, 0.5), n=600)])
     distance = lambda mean: np.minimum(np.abs(mean[:, 1] - 0.075), np.abs(mean[:, 0] - 0.425))   # noqa: E731
-    whole = grid_of(points, NDTConfig()).parameters()
+    whole = grid_of(points, WHOLE).parameters()
     assert distance(whole.mean)[0] > 0.09 and whole.sigma[0, 1] > 0.08
     cells = grid_of(points).parameters()
     assert cells.split == 1 and sorted(cells.part.tolist()) == [0, 2, 3]    # quarter 1 holds no wall
@@ -140,7 +141,7 @@ def test_a_thin_pillar_is_drawn_closer_to_its_surface():
     a = rng.uniform(-math.pi / 2, math.pi / 2, 600)
     points = centre + radius * np.column_stack([np.cos(a), np.sin(a)]) + rng.normal(0, 0.005, (600, 2))
     inside = lambda cells: radius - np.linalg.norm(cells.mean - centre, axis=1)   # noqa: E731
-    whole = grid_of(points, NDTConfig()).parameters()
+    whole = grid_of(points, WHOLE).parameters()
     assert inside(whole)[0] == pytest.approx(radius * (1 - 2 / math.pi), abs=0.01)
     cells = grid_of(points).parameters()
     assert cells.split == 1
@@ -162,7 +163,7 @@ def test_quarters_below_min_points_are_not_drawn_and_few_points_do_not_split():
 def test_a_cell_whose_quarters_are_unknown_stays_whole():
     """Continued from a map without quarters: the old points are in no quarter."""
     rng = np.random.default_rng(5)
-    old = NDTGrid(NDTConfig())
+    old = NDTGrid(WHOLE)
     old.add_points(np.vstack([blob(rng, (0.1, 0.2)), blob(rng, (0.4, 0.2))]))
     state = old.state()
     grid = NDTGrid.from_state(SPLIT, state)
@@ -199,8 +200,8 @@ def legs_and_walls(rng):
 def test_a_map_file_keeps_the_quarters(tmp_path):
     rng = np.random.default_rng(7)
     config = load_preset("known_poses")
-    assert config.ndt.split_mixed_cells
-    grid = grid_of(legs_and_walls(rng), config.ndt)
+    assert config.cells.split_mixed_cells
+    grid = grid_of(legs_and_walls(rng), config.cells)
     path = str(tmp_path / "map.yaml")
     save_map(path, grid, config)
     loaded = load_map(path).grid
@@ -235,7 +236,7 @@ def put_records(doc, records):
 def test_a_map_file_without_quarters_loads_with_whole_cells(tmp_path):
     rng = np.random.default_rng(9)
     config = load_preset("known_poses")
-    grid = grid_of(legs_and_walls(rng), config.ndt)
+    grid = grid_of(legs_and_walls(rng), config.cells)
     path = str(tmp_path / "map.yaml")
     save_map(path, grid, config)
 
@@ -257,7 +258,7 @@ def test_malformed_quarters_are_refused(tmp_path, change, words):
     rng = np.random.default_rng(10)
     config = load_preset("known_poses")
     path = str(tmp_path / "map.yaml")
-    save_map(path, grid_of(legs_and_walls(rng), config.ndt), config)
+    save_map(path, grid_of(legs_and_walls(rng), config.cells), config)
     rewrite(path, change)
     with pytest.raises(MapFileError, match=words):
         load_map(path)
@@ -268,7 +269,7 @@ def test_quarters_that_are_not_their_cells_are_refused(tmp_path, corrupt):
     rng = np.random.default_rng(11)
     config = load_preset("known_poses")
     path = str(tmp_path / "map.yaml")
-    save_map(path, grid_of(legs_and_walls(rng), config.ndt), config)
+    save_map(path, grid_of(legs_and_walls(rng), config.cells), config)
 
     def change(doc):
         records = quarter_records(doc)
@@ -288,49 +289,47 @@ def test_quarters_that_are_not_their_cells_are_refused(tmp_path, corrupt):
 
 # ---------------------------------------------------------------- markers
 def test_marker_ids_delete_what_a_cell_no_longer_draws():
-    from ndt2d_mapping.pipeline import PipelineConfig, ScanPipeline
-    from ndt2d_mapping.session import MappingSession
+    from ndt2d_mapping.nodes.markers import MarkerBook
 
-    session = MappingSession(load_preset("known_poses"), "map")
-    pipeline = ScanPipeline(session, PipelineConfig(), lambda *a: (0.0, 0.0, 0.0, 0.0))
+    book = MarkerBook()
     rng = np.random.default_rng(12)
-    grid = session.grid
+    grid = NDTGrid(load_preset("known_poses").cells)
     grid.add_points(blob(rng, (0.1, 0.1), n=50))                         # one leg: whole
-    ids, stale = pipeline.marker_ids(np.array([0]), grid.parameters())
+    ids, stale = book.ids(np.array([0]), grid.parameters())
     assert ids.tolist() == [0] and stale == []
     grid.add_points(blob(rng, (0.4, 0.4), n=50))                         # a second leg: mixed
-    ids, stale = pipeline.marker_ids(np.array([0]), grid.parameters())
+    ids, stale = book.ids(np.array([0]), grid.parameters())
     assert sorted(ids.tolist()) == [0, 3] and stale == []                # quarter 0 reuses id 0
     grid.add_points(wall(rng, (0.0, 0.25), (0.5, 0.25), n=4000))       # a wall through both: whole again
     cells = grid.parameters()
     assert cells.split == 0
-    ids, stale = pipeline.marker_ids(np.array([0]), cells)
+    ids, stale = book.ids(np.array([0]), cells)
     assert ids.tolist() == [0] and stale == [3]
-    ids, stale = pipeline.marker_ids(np.array([0]), cells, reset=True)
+    ids, stale = book.ids(np.array([0]), cells, reset=True)
     assert stale == []
 
 
 def test_a_rebuilt_slam_map_resends_every_cell():
-    from test_pipeline import FakeTf, run
+    from test_frontend import FakeTf, run
     from ndt2d_mapping import se2
-    from ndt2d_mapping.pipeline import PipelineConfig, ScanPipeline
-    from ndt2d_mapping.session import MappingSession
+    from ndt2d_mapping.laser_poses import LookupSource
+    from ndt2d_mapping.session import Session
 
     t = np.linspace(0, math.pi, 60)
     truth = np.column_stack([2.0 * np.cos(t), 1.3 * np.sin(t), t + math.pi / 2])
     stamps = 10.0 + 0.1 * np.arange(len(truth))
-    session = MappingSession(load_preset("default"), "map")
-    pipeline = ScanPipeline(session, PipelineConfig(), FakeTf(stamps, truth))
-    run(pipeline, stamps, truth, np.random.default_rng(13))
-    pipeline.changed_cells.clear()
-    mapper = session.mapper
-    mapper._grid_poses = se2.compose(mapper._grid_poses, (0.0, 0.0, 0.01))   # as if a loop closure moved them
-    mapper._grid_version = None
-    pipeline._grid_version = -1
-    rebuilds = mapper.rebuilds
-    pipeline._note_map_changes()
-    assert mapper.rebuilds == rebuilds + 1 and pipeline.markers_reset
-    assert pipeline.changed_cells == set(session.grid.parametrised_slots().tolist()) and len(pipeline.changed_cells) > 20
+    session = Session(load_preset("default"), "map")
+    run(session, LookupSource(FakeTf(stamps, truth), "odom", "base_footprint"), stamps, truth,
+        np.random.default_rng(13))
+    backend = session.backend
+    backend.take_changes()
+    assert not backend.take_changes().reset
+    backend._grid_poses = se2.compose(backend._grid_poses, (0.0, 0.0, 0.01))   # as if a loop closure moved them
+    backend._grid_version = None
+    rebuilds = backend.rebuilds
+    changes = backend.take_changes()
+    assert backend.rebuilds == rebuilds + 1 and changes.reset
+    assert set(changes.slots.tolist()) == set(session.grid.parametrised_slots().tolist()) and len(changes.slots) > 20
 
 
 # ---------------------------------------------------------------- found in review
@@ -340,7 +339,7 @@ def test_noise_free_straight_walls_save_and_load_at_any_cell_size(tmp_path, cell
     either sign that grows with the cell's size; a fixed tolerance refused such maps
     (and so refused to save them)."""
     config = load_preset("known_poses", {"cell_size": cell_size})
-    grid = NDTGrid(config.ndt)
+    grid = NDTGrid(config.cells)
     t = np.linspace(0, 20, 10001)
     for k, angle in enumerate(np.linspace(0.01, 1.56, 20)):
         grid.add_points(np.column_stack([np.cos(angle) * t + 3 * k, np.sin(angle) * t]))

@@ -10,7 +10,15 @@ import numpy as np
 import pytest
 
 from ndt2d_mapping.errors import ConfigError
-from ndt2d_mapping.ndt import NDTConfig, NDTGrid, ReferenceGrid
+from ndt2d_mapping.ndt import NDTConfig as _NDTConfig
+from ndt2d_mapping.ndt import NDTGrid, ReferenceGrid
+
+
+def NDTConfig(**values) -> _NDTConfig:
+    """The cell configuration with one Gaussian per cell (the model these tests compare
+    against the thesis's reference; mixed cells are tested in test_mixed_cells)."""
+    values.setdefault("split_mixed_cells", False)
+    return _NDTConfig(**values)
 
 VALID_PAIRS = [("exact", "pca"), ("exact", "least_squares"),
                ("thesis", "pca"), ("thesis", "least_squares"), ("thesis", "extreme_points"),

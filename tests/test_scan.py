@@ -7,10 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from ndt2d_mapping.scan import (LENGTH_MISMATCH, NO_VALID_RANGES, ZERO_INCREMENT, ScanData,
-                                ScanRejected, beam_angles, beam_times, local_to_global, polar_to_local,
+from ndt2d_mapping.reasons import Reason
+from ndt2d_mapping.scan import (ScanData, ScanRejected, beam_angles, beam_times, local_to_global, polar_to_local,
                                 scan_points, validate_scan)
-from ndt2d_mapping.validation import BAD_HEADER
+
+LENGTH_MISMATCH, NO_VALID_RANGES = Reason.LENGTH_MISMATCH, Reason.NO_VALID_RANGES
+ZERO_INCREMENT, BAD_HEADER = Reason.ZERO_INCREMENT, Reason.BAD_HEADER
 
 
 def make_scan(ranges, angle_min=0.0, angle_increment=math.radians(0.5), **kwargs) -> ScanData:

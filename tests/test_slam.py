@@ -2,14 +2,19 @@
 known drift, a look-alike room that must not fold the map, laser-only SLAM, a corridor,
 bounded keyframes, the map → odom correction."""
 import math
-from dataclasses import replace
 
 import numpy as np
 
 from helpers import box_segments, corridor, furnished_room, scan_points_at
 from ndt2d_mapping import se2
-from ndt2d_mapping.slam.estimator import FAILED, ScanEstimate, SlamConfig, SlamEstimator
+from ndt2d_mapping.presets import Settings, settings_from_dict
+from ndt2d_mapping.slam.estimator import FAILED, ScanEstimate, SlamEstimator
 from ndt2d_mapping.slam.keyframes import KEYFRAME_HEADER_BYTES
+
+
+def slam(base=None, **flat):
+    """The SLAM settings with overrides (flat keys, as presets of earlier versions had them)."""
+    return settings_from_dict(flat, base=base)
 
 
 def ring_world():
@@ -82,8 +87,8 @@ def test_loop_closure_removes_the_drift_of_dead_reckoning():
     world = ring_world()
     truth = square_path(8.5, 1.3, 0.25)
     odometry = drifting_odometry(truth, scale=0.01, yaw_per_metre=math.radians(0.12))
-    config = replace(SlamConfig(), loop_min_travel=15.0)
-    without = run(world, truth, odometry, replace(config, loop_closure=False), kind=DeadReckoning)
+    config = slam(loop_min_travel=15.0)
+    without = run(world, truth, odometry, slam(config, loop_closure=False), kind=DeadReckoning)
     with_loops = run(world, truth, odometry, config, kind=DeadReckoning)
     drift = trajectory_error(without, truth)
     corrected = trajectory_error(with_loops, truth)
@@ -98,7 +103,7 @@ def test_scan_matching_and_loops_follow_a_drifting_odometry():
     world = ring_world()
     truth = square_path(8.5, 1.25, 0.1)
     odometry = drifting_odometry(truth, scale=0.03, yaw_per_metre=math.radians(1.0), noise=0.02, seed=4)
-    estimator = run(world, truth, odometry, SlamConfig())
+    estimator = run(world, truth, odometry, Settings())
     error = trajectory_error(estimator, truth)
     assert se2.distance(odometry[-1], truth[-1]) > 5.0
     assert error.max() < 0.08 and estimator.stats.loops_closed >= 1
@@ -128,7 +133,7 @@ def test_a_look_alike_room_does_not_fold_the_map():
     truth = np.array(poses)
     odometry = drifting_odometry(truth, scale=0.01, yaw_per_metre=math.radians(0.3), noise=0.01, seed=2)
     # A search radius that takes room A's keyframes for candidates while the robot is in room B.
-    config = replace(SlamConfig(), loop_min_travel=6.0, loop_search_radius=13.0, loop_max_search_radius=13.0,
+    config = slam(loop_min_travel=6.0, loop_search_radius=13.0, loop_max_search_radius=13.0,
                      loop_search_interval=1)
     estimator = run(world, truth, odometry, config)
     attempted = estimator.loops.verified + estimator.loops.rejected
@@ -145,7 +150,7 @@ def test_laser_only_slam_with_constant_velocity():
     world = furnished_room()
     t = np.linspace(0, 2 * math.pi, 200)
     truth = np.column_stack([1.8 * np.cos(t), 1.2 * np.sin(t), t + math.pi / 2])
-    estimator = run(world, truth, None, SlamConfig())
+    estimator = run(world, truth, None, Settings())
     assert estimator.stats.matched >= 190
     # Without odometry the map frame is the first scan's: compare in that frame.
     in_first_frame = se2.between(truth[0], truth)
@@ -157,7 +162,7 @@ def test_a_corridor_keeps_the_odometry_along_its_axis():
     x = np.arange(0.0, 20.0, 0.1)
     truth = np.column_stack([x, np.full_like(x, 0.2), np.zeros_like(x)])
     odometry = drifting_odometry(truth, scale=0.03)
-    estimator = run(world, truth, odometry, replace(SlamConfig(), loop_closure=False), max_range=10.0)
+    estimator = run(world, truth, odometry, slam(loop_closure=False), max_range=10.0)
     stamps, poses = estimator.trajectory()
     assert estimator.stats.degenerate >= 0.8 * estimator.stats.matched
     np.testing.assert_allclose(poses[:, 0], odometry[:, 0], atol=0.05)     # no sliding back, no jump ahead
@@ -169,7 +174,7 @@ def test_keyframes_are_bounded_and_map_to_odom_is_consistent():
     world = furnished_room()
     truth = np.column_stack([np.linspace(-2, 2, 60), np.linspace(-1, 1, 60), np.linspace(0, 1.5, 60)])
     odometry = drifting_odometry(truth, scale=0.02, yaw_per_metre=math.radians(2))
-    config = replace(SlamConfig(), keyframe_max_points=100, keyframe_distance=0.3)
+    config = slam(keyframe_max_points=100, keyframe_distance=0.3)
     estimator = run(world, truth, odometry, config, beams=720)
     assert len(estimator.keyframes) >= 5
     for frame in estimator.keyframes.frames:
@@ -186,11 +191,11 @@ def test_a_saved_map_is_continued_and_joined_to_the_old_graph():
     truth = square_path(8.5, 1.2, 0.1)
     odometry = drifting_odometry(truth, scale=0.02, yaw_per_metre=math.radians(0.5), noise=0.01, seed=5)
     half = len(truth) // 2
-    first = run(world, truth[:half], odometry[:half], SlamConfig())
+    first = run(world, truth[:half], odometry[:half], Settings())
     state = first.state()
     assert len(state["stamps"]) == len(first.keyframes) and state["points"].dtype == np.float32
     # The mapping restarts (the odometry frame goes on): the saved map -> odom carries the pose over.
-    second = SlamEstimator.from_state(SlamConfig(), state)
+    second = SlamEstimator.from_state(Settings(), state)
     np.testing.assert_allclose(second.keyframe_poses, first.keyframe_poses, atol=1e-6)
     rng = np.random.default_rng(9)
     for k in range(half, len(truth)):
@@ -208,8 +213,8 @@ def test_a_saved_map_is_continued_and_joined_to_the_old_graph():
 def test_relocalize_after_the_odometry_restarted():
     world = ring_world()
     truth = square_path(8.5, 0.6, 0.1)
-    first = run(world, truth, truth, SlamConfig())
-    second = SlamEstimator.from_state(SlamConfig(), first.state())
+    first = run(world, truth, truth, Settings())
+    second = SlamEstimator.from_state(Settings(), first.state())
     # A reboot: the odometry starts again at (0, 0, 0); the user gives the pose 0.4 m / 10° off.
     start = 40
     second.relocalize(se2.compose(truth[start], (0.4, -0.3, math.radians(10))))
@@ -227,7 +232,7 @@ def test_localization_converges_from_an_offset_start_and_recovers_when_kidnapped
 
     world = ring_world()
     truth = square_path(8.5, 1.0, 0.1)
-    mapped = run(world, truth, truth, SlamConfig())
+    mapped = run(world, truth, truth, Settings())
     localizer = Localizer(mapped.map_points(), mapped.matcher)
     rng = np.random.default_rng(6)
     route = square_path(8.5, 1.0, 0.1)[200:400]           # along two sides of the ring
@@ -268,7 +273,7 @@ def test_skew_correction_straightens_a_keyframe_bent_by_wobbling_odometry():
     truth_points = se2.transform_points(second, clean)
     errors = {}
     for correct in (False, True):
-        estimator = SlamEstimator(replace(SlamConfig(), skew_correction=correct, loop_closure=False))
+        estimator = SlamEstimator(slam(skew_correction=correct, loop_closure=False))
         estimator.process(0.0, scan_points_at(segments, first, noise=0.003), first, times)
         estimate = estimator.process(1.0, bent, second, times)
         assert estimate.keyframe and estimate.status == "matched"

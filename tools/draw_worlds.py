@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.collections import EllipseCollection, PolyCollection  # noqa: E402
 
-from ndt2d_mapping.mapfile import atomic_write  # noqa: E402
+from ndt2d_mapping.safe_write import checked_write  # noqa: E402
 from ndt2d_mapping.route import load_route, route_length  # noqa: E402
 from ndt2d_mapping.sim.robot_description import process_xacro, read_drive_geometry  # noqa: E402
 from ndt2d_mapping.sim.worlds import resolve_world, shipped_worlds  # noqa: E402
@@ -46,7 +46,7 @@ def main() -> int:
         ax.tick_params(labelsize=7)
         fig.tight_layout()
         path = os.path.join(out, "world_{}.png".format(name))
-        with atomic_write(path, "wb") as stream:
+        with checked_write(path, "wb") as stream:
             fig.savefig(stream, format="png")
         plt.close(fig)
         print("wrote " + os.path.relpath(path, ROOT))

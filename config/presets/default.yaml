@@ -1,157 +1,287 @@
-# The default mapping preset: SLAM.  The odometry is corrected by NDT scan matching
-# against a local map of recent keyframes, keyframes form a pose graph with loop
-# closures (GTSAM ISAM2), and the map is every keyframe's points at its optimised pose.
-# On top of the cell model that improves on every variant of the thesis (the preset
-# known_poses is the same without SLAM).  Every key may be overridden by a parameter
-# of the data_handle node (same name).
+# The default preset: SLAM.  The odometry is corrected by NDT scan matching against a
+# local map of recent keyframes, keyframes form a pose graph with loop closures (GTSAM
+# ISAM2), and the map is every keyframe's points at its optimised pose.  Every other
+# preset is a file of overrides of these values; every key may also be set per run
+# (build_map --set section.key=value) or as a private parameter of the data_handle node
+# (~section/key; the node section's keys directly under ~).
 #
-# What the cells change from the thesis, and why (the thesis summary's "Known
-# weaknesses worth fixing"):
-# - pose per ray from tf at the ray's own time, so scans taken while driving and
-#   turning land where they were taken (the thesis's doubled walls came from using the
-#   latest odometry for a whole 0.1 s sweep);
-# - exact cell statistics (running n, sum p, sum p p^T of every point ever seen)
-#   instead of averaging sigma with the previous fit or the last five fits;
-# - the direction from the covariance's eigenvectors, which has no singularity at
-#   vertical walls (y = a x + b cannot represent them).
+# GENERATED from the code's defaults (python -m ndt2d_mapping.presets --write); a test
+# checks that it agrees.  Edit the defaults in the code, not here.
+# the preset these settings came from (recorded in map files)
+preset: default
+# slam: correct the odometry by scan matching, keyframes in a pose graph with loop closure
+# | known_poses: trust the poses given (the thesis's setting) (slam | known_poses)
+backend: slam
 
-# ---------------------------------------------------------------- cells
-# Side of the square cells [m] (thesis: 0.5).
-cell_size: 0.5
-# How a cell's direction is found: pca (major eigenvector of the covariance) |
-# least_squares (regression line y = a x + b, eq. 3.5) | extreme_points (the line
-# through the points of smallest and largest x; needs cell_update thesis or window).
-line_fit: pca
-# What a cell keeps: exact (running sums of all points: exact mean and covariance) |
-# thesis (fit the points since the last fit, forget them, sigma = mean of old and new) |
-# window (fit as thesis; mean, sigma, beta = mean of the last window_size fits).
-cell_update: exact
-# Fits averaged by cell_update: window (thesis: 5).
-window_size: 5
-# Points a cell needs before it is parametrised and drawn (thesis: 2, then 10).
-min_points: 5
-# Covariance floor: every standard deviation used for drawing and matching is at
-# least this [m] (the laser's range noise), so collinear points stay drawable.
-min_stddev: 0.01
-# Points with |x| or |y| beyond this [m] are refused, so garbage cannot exhaust memory.
-max_extent: 2000.0
-# A cell whose points lie on separate objects (two chair legs) or on a corner has its
-# one Gaussian's mean in the empty space between them: true draws such a "mixed" cell -
-# its mean outside the 3-sigma ellipse of each of its quarters, or over 3 times as thick
-# across as its quarters - as its quarters (0.25 m) instead.  Needs cell_update exact
-# (README, "Mixed cells").
-split_mixed_cells: true
+# ----------------------------------------------------------------------------
+# NDT cells: what a cell keeps and how it is drawn (ndt/cells.py)
+cells:
+  # side of the square cells (thesis: 0.5) [m]
+  cell_size: 0.5
+  # how a cell's direction is found: the major eigenvector of the covariance, the
+  # regression line y = a x + b (eq. 3.5), or the line through the points of smallest and
+  # largest x (needs cell_update thesis or window) (pca | least_squares | extreme_points)
+  line_fit: pca
+  # what a cell keeps: the running sums of every point (exact mean and covariance) | the
+  # thesis's fit of the points since the last fit, sigma averaged with the previous one |
+  # the mean of the last window_size fits (exact | thesis | window)
+  cell_update: exact
+  # fits averaged by cell_update window (thesis: 5)
+  window_size: 5
+  # points a cell needs before it is parametrised and drawn (thesis: 2, then 10)
+  min_points: 5
+  # covariance floor: every standard deviation used for drawing and matching is at least
+  # this (the laser's range noise), so collinear points stay drawable [m]
+  min_stddev: 0.01
+  # points with |x| or |y| beyond this are refused, so garbage cannot exhaust memory [m]
+  max_extent: 2000.0
+  # a cell whose points lie on separate objects (two chair legs) or on a corner is drawn as
+  # its four quarters (needs cell_update exact)
+  split_mixed_cells: true
+  # ellipses are drawn with semi-axes k sigma (thesis: 3)
+  ellipse_sigma: 3.0
 
-# ---------------------------------------------------------------- pipeline
-# Where each ray's laser pose comes from: tf (the pose at the ray's own time,
-# stamp + i * time_increment, interpolated from tf) | odom (the thesis: the latest
-# odometry when the scan is processed, for the whole scan).
-pose_source: tf
-# De-skewing with smoothed motion [s]: > 0 takes a sweep's motion (what straightens a
-# scan taken while moving) from local linear fits of the odometry over the sweep +-
-# half this window, instead of the odometry's own wobble within 0.1 s; 0: as measured
-# (default).  On replayed demos 0.3 took the keyframe edges' heading error from 0.11 to
-# 0.06 deg RMS, but the maps did not improve, and live at 12x the extra tf lookups
-# made the mapper drop 3-8 % of the scans (README, "The presets").  (0 to 2.)
-deskew_window: 0.0
-# Which scans are used, judged from odometry over the sweep: none | no_rotation
-# (skip scans while |angular speed| > gating_angular_speed) | stationary_only (also
-# skip while |linear speed| > gating_linear_speed).
-gating: none
-# Below these the robot counts as not rotating / standing still [rad/s, m/s].
-gating_angular_speed: 0.05
-gating_linear_speed: 0.01
-# Ellipses are drawn with semi-axes k * sigma (thesis: 3; 2 left gaps between cells).
-ellipse_sigma: 3.0
-# Ranges beyond this are not used [m] (.inf: every valid range up to range_max).
-max_range: .inf
+# ----------------------------------------------------------------------------
+# which scans are used and with what laser poses (frontend.py)
+frontend:
+  # where each ray's laser pose comes from: tf (the pose at the ray's own time, stamp + i
+  # time_increment, interpolated) | odom (the thesis: the latest odometry for the whole
+  # scan) (tf | odom)
+  pose_source: tf
+  # de-skewing with smoothed motion: > 0 takes a sweep's motion from local linear fits of
+  # the odometry over the sweep +- half this window (0: as measured; 0.2 to 2) [s]
+  deskew_window: 0.0
+  # which scans are used, judged from the odometry over the sweep: all | not while rotating
+  # faster than gating_angular_speed | only while standing still (none | no_rotation |
+  # stationary_only)
+  gating: none
+  # slower than this counts as standing still [m/s]
+  gating_linear_speed: 0.01
+  # slower than this counts as not rotating [rad/s]
+  gating_angular_speed: 0.05
+  # ranges beyond this are not used (.inf: every valid range up to the laser's range_max)
+  # [m]
+  max_range: .inf
+  # scans whose laser plane leans more than this from the map's plane are skipped (a robot
+  # on a ramp or tipping) [rad]
+  max_tilt: 0.08726646259971647
+  # odometry messages further apart than this (m or rad) are reported as a jump
+  max_odom_jump: 0.5
 
-# ---------------------------------------------------------------- SLAM: scan matching
-# Correct the odometry by matching each scan to the local map (false: trust the poses).
-scan_matching: true
-# Scans after less motion than this since the last matched one (by odometry) are not
-# matched: the odometry carries the pose from there [m, rad] (default 0.1, 0.035).
-match_min_distance: 0.1
-match_min_angle: 0.035
-# Scan points are thinned to one per this square before matching [m] (default 0.1) ...
-match_resolution: 0.1
-# ... and to at most this many points (default 400).
-match_max_points: 400
-# NDT levels, coarse to fine: cell sizes of the local map's normal distributions [m]
-# (default [1.0, 0.5]; each with four grids offset by half a cell).
-match_cell_sizes: [1.0, 0.5]
-# A match needs this share of its points within 3 sigma of a cell, else the
-# odometry is kept and the scan counted as failed (default 0.35).
-match_min_overlap: 0.35
-# A direction constrained less than this fraction of the best-constrained one (a
-# corridor's axis) is degenerate: the odometry is kept along it (default 0.04).
-degeneracy_ratio: 0.04
-# A sweeping laser's keyframes: also estimate a yaw-rate error of the motion the scan
-# was de-skewed with (odometry whose heading wobbles within one sweep bends the scan)
-# and remove it before the points join the map (default false: measured on Willow
-# Garage it halves the keyframes' heading error with wobbly odometry, but adds
-# 0.01 deg of noise with smooth odometry, and the maps' scores did not improve).
-skew_correction: false
-# The odometry prediction's uncertainty, the prior of each match: a base standard
-# deviation [m, rad] (default 0.03, 0.0175) ...
-prediction_stddev_xy: 0.03
-prediction_stddev_yaw: 0.0175
-# ... growing with the motion: sigma_xy += this x distance [m/m] (default 0.1),
-# sigma_yaw += this x rotation [rad/rad] (default 0.1) + this x distance [rad/m]
-# (default 0.035, 2 deg per metre).
-odometry_error_distance: 0.1
-odometry_error_rotation: 0.1
-odometry_error_yaw_per_metre: 0.035
-# Without odometry (a laser-only bag or log): constant velocity, with this standard
-# deviation [m, rad] (default 0.3, 0.175).
-no_odometry_stddev_xy: 0.3
-no_odometry_stddev_yaw: 0.175
+# ----------------------------------------------------------------------------
+# SLAM and localization: the odometry prior of each match (slam/motion.py)
+motion:
+  # base standard deviation of a prediction ... [m]
+  stddev_xy: 0.03
+  # ... and of its heading [rad]
+  stddev_yaw: 0.017453292519943295
+  # sigma_xy grows by this times the distance moved [m/m]
+  xy_per_metre: 0.1
+  # sigma_yaw grows by this times the rotation ... [rad/rad]
+  yaw_per_radian: 0.1
+  # ... plus this times the distance moved [rad/m]
+  yaw_per_metre: 0.03490658503988659
+  # without odometry (a laser-only log or bag): constant velocity, with this standard
+  # deviation ... [m]
+  no_odometry_stddev_xy: 0.3
+  # ... and this [rad]
+  no_odometry_stddev_yaw: 0.17453292519943295
 
-# ---------------------------------------------------------------- SLAM: keyframes
-# A new keyframe after this much travel or turn since the last one [m, rad]
-# (default 0.5, 0.35).
-keyframe_distance: 0.5
-keyframe_angle: 0.35
-# A keyframe keeps its scan thinned to one point per this square [m] (default 0.05) ...
-keyframe_resolution: 0.05
-# ... and at most this many points: at most 8 x this + 56 bytes per keyframe (default 1000).
-keyframe_max_points: 1000
-# The edge between consecutive keyframes in the pose graph: the match's covariance plus
-# this standard deviation [m, rad] (default 0.003, 0.001).  Loop closures get the
-# matcher's larger 0.01 m / 0.004 rad for NDT's bias, which consecutive keyframes,
-# matched against the same local map, share, so it cancels in their relative pose.
-keyframe_edge_stddev_xy: 0.003
-keyframe_edge_stddev_yaw: 0.001
-# The local map that scans are matched to: the last this many keyframes (default 15) ...
-local_map_keyframes: 15
-# ... within this distance of the robot; farther scan points are mapped but not matched
-# (bounds the matcher's memory whatever the ranges) [m] (default 50).
-local_map_radius: 50.0
+# ----------------------------------------------------------------------------
+# SLAM and localization: NDT scan matching (slam/matcher.py)
+matcher:
+  # NDT levels of the local map, coarse to fine: cell sizes (each with `grids` grids offset
+  # by half a cell) [m]
+  cell_sizes: [1.0, 0.5]
+  # overlapping grids per level (1, 2 or 4)
+  grids: 4
+  # points a local-map cell needs
+  min_cell_points: 3
+  # floor on a local-map cell's sigma at the finest level [m]
+  min_stddev: 0.02
+  # floor on sigma at the coarser levels, times their cell size
+  coarse_stddev_ratio: 0.1
+  # share of the uniform outlier term in a point's score (PCL's)
+  outlier_ratio: 0.55
+  # Newton iterations per level
+  max_iterations: 30
+  # a step that moves less than this ... [m]
+  translation_tolerance: 0.0005
+  # ... and turns less than this ends the iterations [rad]
+  rotation_tolerance: 0.0005
+  # largest translation of one iteration [m]
+  max_translation_step: 0.3
+  # largest rotation of one iteration [rad]
+  max_rotation_step: 0.15
+  # a direction constrained less than this fraction of the best-constrained one (a
+  # corridor's axis) is degenerate: the prediction is kept along it
+  degeneracy_ratio: 0.04
+  # fewer scan points than this: no match
+  min_points: 20
+  # a match needs this share of its points within 3 sigma of a cell, else the prediction is
+  # kept and the scan counted as failed
+  min_overlap: 0.35
+  # sigma added to a match's covariance for NDT's own bias [m, rad]
+  covariance_floor: [0.01, 0.004]
+  # heading step of a rotation search [rad]
+  yaw_search_step: 0.08726646259971647
+  # point-to-line refinement iterations after NDT (0: none)
+  line_iterations: 5
+  # cells whose eigenvalue ratio is below this are lines
+  line_flatness: 0.1
+  # Cauchy scale of a point's distance to its line [m]
+  line_scale: 0.05
+  # refinements larger than this are not trusted [m, rad]
+  line_max_correction: [0.05, 0.017453292519943295]
+  # scan points are thinned to one per this square before matching [m]
+  query_resolution: 0.1
+  # ... and to at most this many points
+  query_max_points: 400
+  # scans after less motion than this since the last matched one (by odometry) ... [m]
+  min_distance: 0.1
+  # ... and less turn than this are not matched: the odometry carries the pose [rad]
+  min_angle: 0.03490658503988659
+  # a sweeping laser's keyframes: also estimate a yaw-rate error of the motion the scan was
+  # de-skewed with and remove it before the points join the map
+  skew_correction: false
 
-# ---------------------------------------------------------------- SLAM: loop closure
-# Search for loop closures (old keyframes the robot is back at) (default true).
-loop_closure: true
-# Only keyframes at least this far back along the path are candidates [m] (default 10).
-loop_min_travel: 10.0
-# Candidates lie within this radius of the current estimate [m] (default 1.5) ...
-loop_search_radius: 1.5
-# ... plus this x the path travelled since the robot last closed a loop [m/m] (default 0.05) ...
-loop_drift_rate: 0.05
-# ... at most this [m] (default 8).  The correlative search covers the same window.
-loop_max_search_radius: 8.0
-# Headings searched around the estimate [rad] (default 0.436, 25 deg).
-loop_search_yaw: 0.436
-# Keyframes between two searches (default 3).
-loop_search_interval: 3
-# Keyframes around a candidate that form its submap (default 10) ...
-loop_submap_keyframes: 10
-# ... and the current keyframes matched against it (default 5).
-loop_query_keyframes: 5
-# A closure needs this share of the query within 3 sigma of the submap (default 0.55) ...
-loop_min_overlap: 0.55
-# ... and no other place (1 m or 10 deg away) scoring above this fraction of the best
-# (default 0.9): a corridor or a row of identical rooms is not a place.
-loop_max_ambiguity: 0.9
-# Robust kernel of loop edges, so that one wrong closure cannot fold the map:
-# cauchy | huber | none (default cauchy).
-loop_kernel: cauchy
+# ----------------------------------------------------------------------------
+# SLAM: keyframes and the local map (slam/keyframes.py)
+keyframes:
+  # a new keyframe after this much travel since the last one ... [m]
+  distance: 0.5
+  # ... or this much turn [rad]
+  angle: 0.35
+  # a keyframe keeps its scan thinned to one point per this square ... [m]
+  resolution: 0.05
+  # ... and at most this many points (at most 8 x this + 56 bytes a keyframe)
+  max_points: 1000
+  # the edge between consecutive keyframes: the match's covariance plus this (loop closures
+  # get the matcher's larger covariance_floor for NDT's bias, which consecutive keyframes
+  # share, so it cancels in their relative pose) [m]
+  edge_stddev_xy: 0.003
+  # ... and this [rad]
+  edge_stddev_yaw: 0.001
+  # the local map that scans are matched to: the last this many keyframes ...
+  local_map_keyframes: 15
+  # ... within this distance of the robot; farther scan points are mapped but not matched
+  # [m]
+  local_map_radius: 50.0
+
+# ----------------------------------------------------------------------------
+# SLAM: loop closure (slam/loop_closure.py)
+loop_closure:
+  # search for loop closures (old keyframes the robot is back at)
+  enabled: true
+  # only keyframes at least this far back along the path are candidates [m]
+  min_travel: 10.0
+  # candidates lie within this radius of the current estimate ... [m]
+  search_radius: 1.5
+  # ... plus this times the path travelled since the robot last closed a loop ... [m/m]
+  drift_rate: 0.05
+  # ... at most this; the correlative search covers the same window [m]
+  max_search_radius: 8.0
+  # headings searched around the estimate [rad]
+  search_yaw: 0.4363323129985824
+  # heading step of the correlative search [rad]
+  yaw_step: 0.03490658503988659
+  # translation step of the correlative search [m]
+  raster_resolution: 0.3
+  # keyframes around a candidate that form its submap ...
+  submap_keyframes: 10
+  # ... and the current keyframes matched against it
+  query_keyframes: 5
+  # keyframes between two searches
+  search_interval: 3
+  # keyframes after an accepted closure before the next search
+  closed_interval: 10
+  # candidates verified per search
+  max_candidates: 2
+  # a closure needs this share of the query within 3 sigma of the submap ...
+  min_overlap: 0.55
+  # ... a best correlative peak scoring at least this (mean raster likelihood per point)
+  # ...
+  min_correlative_score: 0.35
+  # ... and no other place (ambiguity_distance or 10 deg away) scoring above this fraction
+  # of the best: a corridor or a row of identical rooms is not a place
+  max_ambiguity: 0.9
+  # peaks closer than this are the same place [m]
+  ambiguity_distance: 1.0
+  # a closure whose chi-square (3 dof) stays above this after optimising is taken out again
+  # (99.9 %: 16.27)
+  max_residual: 16.27
+  # robust kernel of loop edges, so that one wrong closure cannot fold the map (cauchy |
+  # huber | none)
+  kernel: cauchy
+
+# ----------------------------------------------------------------------------
+# localization in a saved map (slam/localizer.py)
+localization:
+  # map around the robot that scans are matched to [m]
+  window_radius: 30.0
+  # failed matches in a row before the pose counts as lost
+  lost_after: 10
+  # scans between two recovery searches while lost
+  recovery_interval: 10
+  # the largest recovery search window [m]
+  max_recovery_radius: 10.0
+  # share of the scan within 3 sigma of the map to recover
+  recovery_min_overlap: 0.6
+  # the best other place must score below this times the best
+  recovery_max_ambiguity: 0.85
+  # sigma added per failed match in a row (linear growth) [m]
+  lost_growth_xy: 0.05
+  # ... and to the heading [rad]
+  lost_growth_yaw: 0.026179938779914945
+  # the uncertainty of a pose set by hand (/initialpose without one) [m]
+  initial_stddev_xy: 0.5
+  # ... of its heading [rad]
+  initial_stddev_yaw: 0.2617993877991494
+
+# ----------------------------------------------------------------------------
+# the data_handle node: frames, files, rates (nodes/config.py)
+node:
+  # mapping: build the map (continue map_file if given) | localization: localize in
+  # map_file, add nothing (mapping | localization)
+  mode: mapping
+  # the map's frame: /map, ~markers, ~pose, ~trajectory (REP 105)
+  map_frame: map
+  # the odometry frame: laser poses are looked up in it
+  odom_frame: odom
+  # the robot frame (~pose, /initialpose, pose_source odom)
+  base_frame: base_footprint
+  # publish tf map -> odom (false: another node does; presets that trust their poses only)
+  publish_map_to_odom: true
+  # time between tf map -> odom messages [s]
+  transform_publish_period: 0.05
+  # the map -> odom stamp is dated this far ahead (gmapping's tf_delay) [s]
+  transform_tolerance: 0.1
+  # relative map_file, save_path and trajectory_file are resolved against this folder (the
+  # launch files pass the one roslaunch was started in); empty: the node's own
+  working_directory: ''
+  # a saved map to continue (or to localize in)
+  map_file: ''
+  # where ~save_map and the shutdown write (default: map_file if set)
+  save_path: ndt_map.yaml
+  # save the map when the node stops
+  save_on_shutdown: true
+  # on shutdown, the robot's trajectory (every scan) as TUM here
+  trajectory_file: ''
+  # the matplotlib map window (Agg and PNG snapshots without a display)
+  show_window: true
+  # map window refresh rate [Hz]
+  window_rate: 2.0
+  # time between PNG snapshots without a display (0: none) [s]
+  snapshot_period: 10.0
+  # ~markers rate (changed cells only) [Hz]
+  marker_rate: 2.0
+  # ~pose_graph and ~trajectory rate [Hz]
+  pose_graph_rate: 1.0
+  # /map rate [Hz]
+  map_rate: 0.5
+  # size of a /map pixel [m]
+  map_resolution: 0.05
+  # /diagnostics rate [Hz]
+  diagnostics_rate: 1.0
+  # time to wait for tf at a scan's times before skipping it [s]
+  transform_timeout: 0.3

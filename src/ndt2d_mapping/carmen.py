@@ -30,8 +30,8 @@ import numpy as np
 
 from .errors import InputRejected, LogFormatError, UntrustedFileError
 from .scan import ScanData
-from .validation import (BAD_POSE, MAX_BEAMS, ROS_TIME_MAX, TOO_MANY_BEAMS, is_finite, is_number_text,
-                         read_bounded_lines, shorten)
+from .reasons import Reason
+from .validation import MAX_BEAMS, ROS_TIME_MAX, is_finite, is_number_text, read_bounded_lines, shorten
 
 MESSAGE_NAME = re.compile(r"[A-Z][A-Z0-9_]{0,31}$")   # FLASER, ROBOTLASER1, NEFF, ...
 NOT_CARMEN = "(not CARMEN lines)"
@@ -206,7 +206,7 @@ def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> Car
     if beams < 1:
         raise LogFormatError("{}: line {}: FLASER: the beam count must be positive, got {}".format(path, number, beams))
     if beams > MAX_BEAMS:
-        raise InputRejected(TOO_MANY_BEAMS, "FLASER of {} beams (at most {})".format(beams, MAX_BEAMS))
+        raise InputRejected(Reason.TOO_MANY_BEAMS, "FLASER of {} beams (at most {})".format(beams, MAX_BEAMS))
     if len(parts) < beams + 8:   # the count, the ranges, 6 pose values, the timestamp
         raise LogFormatError("{}: line {}: FLASER with {} beams needs at least {} fields after the count (ranges, "
                              "pose, odometry pose, timestamp), got {} (truncated line?)".format(
@@ -219,7 +219,7 @@ def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> Car
             path, number, shorten(bad, 40))) from None
     x, y, theta, ox, oy, otheta, stamp = _fields(path, number, parts[beams + 1:beams + 8], 7, "FLASER pose")
     if not is_finite(x, y, theta, ox, oy, otheta, stamp):
-        raise InputRejected(BAD_POSE, "FLASER pose, odometry pose or timestamp not finite: {} {} {} {} {} {} {}".format(
+        raise InputRejected(Reason.BAD_POSE, "FLASER pose, odometry pose or timestamp not finite: {} {} {} {} {} {} {}".format(
             x, y, theta, ox, oy, otheta, stamp))
     layout = layouts.get(beams)
     if layout is None:
@@ -235,7 +235,7 @@ def _flaser(path: str, number: int, rest: str, g: LaserGeometry, layouts) -> Car
 def _odom(path: str, number: int, rest: str) -> CarmenOdom:
     x, y, theta, tv, rv, _accel, stamp = _fields(path, number, rest.split(), 7, "ODOM")
     if not is_finite(x, y, theta, tv, rv, stamp):
-        raise InputRejected(BAD_POSE, "ODOM pose, speeds or timestamp not finite: {} {} {} {} {} {}".format(
+        raise InputRejected(Reason.BAD_POSE, "ODOM pose, speeds or timestamp not finite: {} {} {} {} {} {}".format(
             x, y, theta, tv, rv, stamp))
     return CarmenOdom(stamp, (x, y, theta), tv, rv, number)
 
@@ -279,6 +279,49 @@ def timestamps_usable(path: str, keep_partial: bool = True) -> bool:
         return True
     steps = np.diff(np.asarray(stamps, dtype=float))
     return bool(np.mean(steps > 0) >= 0.95 and steps.max() <= 60.0)
+
+
+def carmen_scans(path: str, pose: str = "corrected", laser_offset: Optional[float] = None,
+                 geometry: Optional[LaserGeometry] = None, keep_partial: bool = False,
+                 log: Optional[CarmenLog] = None) -> Iterator[Tuple[ScanData, object]]:
+    """(scan, pose source) of every FLASER, for :meth:`ndt2d_mapping.session.Session.process`:
+    ``pose`` 'corrected' (FLASER's logged x y θ, the laser's pose: corrected by someone's
+    SLAM in a corrected log, the odometry in a raw one), 'odometry' (odom_x odom_y odom_θ,
+    the robot's centre, moved forward by the log's robot_frontlaser_offset) or 'none' (no
+    pose: the source is None, SLAM from the laser alone); ``laser_offset`` (m ahead of
+    the chosen pose) replaces that default offset (:func:`laser_pose`).
+
+    The robot's motion (for gating) is the log's ODOM velocities up to the scan; a log
+    without ODOM lines gets it from consecutive FLASER poses."""
+    from .laser_poses import FixedSource
+    from .poses import PoseHistory
+
+    if pose not in ("corrected", "odometry", "none"):
+        raise ValueError("pose must be 'corrected', 'odometry' or 'none', got {!r}".format(pose))
+    log = log if log is not None else CarmenLog()
+    motion = PoseHistory(max_age=60.0)
+    odom_seen = False
+    previous = None
+    for record in read_carmen(path, geometry, keep_partial, log):
+        if isinstance(record, CarmenOdom):
+            odom_seen = True
+            motion.append(record.stamp, record.pose, (record.linear, record.angular))
+            continue
+        if not isinstance(record, CarmenScan):
+            continue
+        if pose == "none":
+            yield record.scan, None
+            continue
+        laser = laser_pose(record, pose, log.params, laser_offset)
+        if not odom_seen:
+            twist = (math.inf, math.inf)
+            if previous is not None and record.scan.stamp > previous[0]:
+                dt = record.scan.stamp - previous[0]
+                twist = (math.hypot(*(laser[:2] - previous[1][:2])) / dt,
+                         abs(math.remainder(laser[2] - previous[1][2], 2 * math.pi)) / dt)
+            motion.append(record.scan.stamp, tuple(laser), twist)
+            previous = (record.scan.stamp, laser)
+        yield record.scan, FixedSource(laser, motion)
 
 
 # ------------------------------------------------------------------------ writing
@@ -350,10 +393,10 @@ def write_carmen(path: str, lines) -> int:
     the gzip header, so the same lines give the same bytes).  Returns the line count."""
     import io
 
-    from .mapfile import atomic_write
+    from .safe_write import checked_write
 
     count = 0
-    with atomic_write(path, "wb") as raw:
+    with checked_write(path, "wb") as raw:
         binary = gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0) if path.endswith(".gz") else None
         stream = io.TextIOWrapper(binary if binary is not None else raw, encoding="ascii", newline="\n")
         try:

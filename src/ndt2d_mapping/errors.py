@@ -27,9 +27,9 @@ class InputRejected(ValueError):
     """An input (a message, a log line, a bag record) that is not used; ``reason`` is a
     short name it is counted under (``ndt2d_mapping.validation``)."""
 
-    def __init__(self, reason: str, message: str):
+    def __init__(self, reason, message: str):
         super().__init__(message)
-        self.reason = reason
+        self.reason = getattr(reason, "value", reason)     # a Reason's name (ndt2d_mapping.reasons), as counted
 
 
 class UntrustedFileError(ValueError):

@@ -20,13 +20,14 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from . import laser_poses, se2
-from .mapping import MappingConfig, load_preset
+from .laser_poses import HistorySource
+from .presets import Settings, load_preset
 from .metrics import GroundTruthScores, score_against_truth, visible_surface_samples
 from .poses import PoseHistory
 from .route import RouteConfig, RouteFollower, load_route
 from .scan import ScanData
 from .se2 import quaternion_tilt
-from .session import MappingSession
+from .session import Session
 from .sim.config import SimulatorConfig
 from .sim.raycast import RayCaster, subsample_path
 from .sim.robot_description import process_xacro, read_drive_geometry
@@ -55,7 +56,7 @@ class RunResult:
     route_time: float                 # s of sim time to drive the route (mapping time)
     finished: bool
     scores: GroundTruthScores
-    session: MappingSession
+    session: Session
     true_path: np.ndarray             # (P, 3) ground-truth poses along the route
     wall_time: float                  # s the run took
     stats: Dict[str, object] = field(default_factory=dict)
@@ -84,10 +85,10 @@ def run_mapping(world: str, preset, *, route: Optional[str] = None, seed: int = 
                 max_sim_time: float = 3600.0, max_waypoints: Optional[int] = None,
                 progress: Optional[Callable[[float], None]] = None, odometry: str = "world") -> RunResult:
     """Drive ``route`` (default: the world's) through ``world`` and map it with ``preset``
-    (a name, a path or a MappingConfig).  ``sim_config`` defaults to the simulator's
+    (a name, a path or a Settings).  ``sim_config`` defaults to the simulator's
     defaults with the ``odometry`` choice (default world: the true pose, as the thesis's
     Gazebo diff drive reported it) and ``seed``."""
-    config: MappingConfig = preset if isinstance(preset, MappingConfig) else load_preset(preset)
+    config: Settings = preset if isinstance(preset, Settings) else load_preset(preset)
     stop_and_scan = stops_for(config.preset) if stop_and_scan is None else stop_and_scan
     world_obj, spawn = resolve_world(world)
     _, waypoints = load_route(route or world)
@@ -142,7 +143,7 @@ def run_commands(world, preset, segments: Sequence[Tuple[float, float, float]], 
     with ``preset`` while driving a :class:`CommandScript` of ``segments`` from ``spawn``
     (default: the world's); ``settle`` s at rest after the last segment.  Defaults as
     :func:`run_mapping` (``odometry``: the true pose, or a level of the wheel encoders)."""
-    config: MappingConfig = preset if isinstance(preset, MappingConfig) else load_preset(preset)
+    config: Settings = preset if isinstance(preset, Settings) else load_preset(preset)
     if isinstance(world, str):
         world_obj, world_spawn = resolve_world(world)
     else:
@@ -154,7 +155,7 @@ def run_commands(world, preset, segments: Sequence[Tuple[float, float, float]], 
                           max_sim_time=1.0 + float(script.ends[-1]) + 5.0, progress=None)
 
 
-def _drive_and_map(name: str, world_obj, spawn, config: MappingConfig, driver, stop_and_scan: bool, seed: int,
+def _drive_and_map(name: str, world_obj, spawn, config: Settings, driver, stop_and_scan: bool, seed: int,
                    sim_config: Optional[SimulatorConfig], max_sim_time: float,
                    progress: Optional[Callable[[float], None]]) -> RunResult:
     """Step the simulator, steer it with ``driver`` (``command(t, true pose)``, ``done``,
@@ -164,8 +165,9 @@ def _drive_and_map(name: str, world_obj, spawn, config: MappingConfig, driver, s
     urdf = process_xacro()
     geometry = read_drive_geometry(urdf)
     laser_offset = (geometry.laser_offset[0], geometry.laser_offset[1], 0.0)
-    session = MappingSession(config, "odom")
+    session = Session(config, "odom")
     history = PoseHistory(max_age=5.0)
+    source = HistorySource(history, laser_offset)
     truth_history = PoseHistory(max_age=1e9, capacity=1 << 16)   # the true laser pose, for the ATE
     true_path: List[tuple] = []
     max_tilt = 0.0
@@ -196,8 +198,8 @@ def _drive_and_map(name: str, world_obj, spawn, config: MappingConfig, driver, s
             # As the node waits for tf, a scan waits until odometry covers its last ray.
             # (and, de-skewing with smoothed motion, half the window beyond it)
             while waiting and latest is not None and latest.stamp + 1e-9 >= waiting[0].stamp + \
-                    waiting[0].time_increment * (len(waiting[0].ranges) - 1) + config.deskew_window / 2:
-                _integrate(session, config, waiting.pop(0), history, latest, laser_offset)
+                    waiting[0].time_increment * (len(waiting[0].ranges) - 1) + config.frontend.deskew_window / 2:
+                session.process(scan_data(waiting.pop(0)), source)
             if driver.done:
                 if finish_time is None:
                     finish_time = sim.time
@@ -205,6 +207,7 @@ def _drive_and_map(name: str, world_obj, spawn, config: MappingConfig, driver, s
                     break
         route_time = finish_time if finish_time is not None else sim.time
     path = np.array(true_path).reshape(-1, 3)
+    session.update_map()
     scores = score_world(session.grid, config, world_obj, path, geometry.laser_offset[2])
     stats = session.statistics()
     stats["max_tilt_deg"] = math.degrees(max_tilt)
@@ -212,16 +215,15 @@ def _drive_and_map(name: str, world_obj, spawn, config: MappingConfig, driver, s
                        time.perf_counter() - started, stats,
                        odometry="world" if sim_config.odometry_source == "world" else sim_config.odometry_level or "custom")
     result.ate, result.ate_max = trajectory_error(session, truth_history)
-    if session.slam:
-        result.loops_closed = session.mapper.estimator.stats.loops_closed
+    result.loops_closed = stats.get("slam", {}).get("loops_closed", 0)
     return result
 
 
-def trajectory_error(session: MappingSession, truth: PoseHistory) -> Tuple[float, float]:
+def trajectory_error(session: Session, truth: PoseHistory) -> Tuple[float, float]:
     """(RMS, max) distance [m] between the estimated laser pose of every scan and the true
     one at its stamp, in the world frame (no alignment: the map frame starts at the spawn
     pose, which is the world's)."""
-    stamps, poses = session.mapper.trajectory()
+    stamps, poses = session.backend.trajectory()
     inside = (stamps >= truth.times[0]) & (stamps <= truth.times[-1]) if len(truth) else np.zeros(0, dtype=bool)
     if not inside.any():
         return math.nan, math.nan
@@ -229,23 +231,15 @@ def trajectory_error(session: MappingSession, truth: PoseHistory) -> Tuple[float
     return float(np.sqrt(np.mean(error ** 2))), float(error.max())
 
 
-def _integrate(session, config: MappingConfig, scan_data, history: PoseHistory, latest, laser_offset) -> None:
-    scan = ScanData(stamp=scan_data.stamp, ranges=scan_data.ranges.astype(float), angle_min=scan_data.angle_min,
-                    angle_max=scan_data.angle_min + scan_data.angle_increment * (len(scan_data.ranges) - 1),
-                    angle_increment=scan_data.angle_increment, time_increment=scan_data.time_increment,
-                    scan_time=scan_data.scan_time, range_min=scan_data.range_min, range_max=scan_data.range_max,
-                    frame_id="laser")
-    if config.pose_source == "tf":
-        poses = laser_poses.from_odometry(scan, history, laser_offset, window=config.deskew_window)
-    else:
-        poses = laser_poses.mounted(latest.pose, laser_offset)
-    last = scan.stamp + scan.time_increment * (len(scan.ranges) - 1)
-    motion = history.max_speeds(scan.stamp, last) if config.gating != "none" else None
-    session.mapper.integrate(scan, poses, motion)
-    session.record_pose(poses if np.ndim(poses) == 1 else poses[-1])
+def scan_data(scan) -> ScanData:
+    """The simulator's scan as the mapping's :class:`~ndt2d_mapping.scan.ScanData`."""
+    return ScanData(stamp=scan.stamp, ranges=scan.ranges.astype(float), angle_min=scan.angle_min,
+                    angle_max=scan.angle_min + scan.angle_increment * (len(scan.ranges) - 1),
+                    angle_increment=scan.angle_increment, time_increment=scan.time_increment,
+                    scan_time=scan.scan_time, range_min=scan.range_min, range_max=scan.range_max, frame_id="laser")
 
 
-def score_world(grid, config: MappingConfig, world, true_path: np.ndarray, laser_height: float,
+def score_world(grid, config: Settings, world, true_path: np.ndarray, laser_height: float,
                 pose_spacing: float = 0.5) -> GroundTruthScores:
     """Score a map (its NDT ``grid``, built with ``config``) against ``world``: coverage
     from ray casts at the true poses every ``pose_spacing`` m of the path."""
@@ -255,4 +249,5 @@ def score_world(grid, config: MappingConfig, world, true_path: np.ndarray, laser
         hits = caster.cast(poses[:, :2], laser_height) if len(poses) else np.zeros((0, 2))
     visible = visible_surface_samples(hits)
     cells = grid.parameters()
-    return score_against_truth(cells, config.ndt.cell_size, footprint, visible, grid.nbytes(), config.ellipse_sigma)
+    return score_against_truth(cells, config.cells.cell_size, footprint, visible, grid.nbytes(),
+                               config.cells.ellipse_sigma)

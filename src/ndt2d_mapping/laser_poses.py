@@ -19,7 +19,9 @@ from 0.11° to 0.06° RMS, but not the maps' coverage (README, "The presets").  
 out of the fit; with fewer than :data:`MIN_SMOOTHING_SAMPLES` the raw motion is used."""
 from __future__ import annotations
 
-from typing import Callable, List, Sequence, Tuple
+import math
+import time
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -145,3 +147,119 @@ def from_odometry(scan: ScanData, history: PoseHistory, mounting: Sequence[float
         poses = mounted(history.interpolate(times, tolerance), mounting)
         return ray_poses(scan, smoothed_samples(scan, times, poses, window))
     return mounted(ray_poses(scan, history, tolerance), mounting)
+
+
+# ---------------------------------------------------------------------- pose sources
+# Where a scan's laser poses come from.  Every reader hands the front end a scan with one
+# of these; the front end asks it for the poses (per ray, or the latest odometry for the
+# thesis's pose_source odom) and for the robot's motion during the sweep (gating).  All
+# poses are the laser's, in one fixed frame (the odometry frame).
+
+class PoseSource:
+    """The interface (see the comment above); ``laser_poses`` raises PoseOutOfRange (or
+    LookupError) when the poses are not known."""
+
+    def laser_poses(self, scan: ScanData, latest: bool, window: float) -> Tuple[np.ndarray, float]:
+        """(laser pose per ray (N, 3) or for the whole scan (3,), the largest tilt [rad]):
+        per ray at each ray's time, or with ``latest`` the newest odometry at the last
+        ray's time for the whole scan; ``window`` > 0: a sweep's motion smoothed (module
+        docstring)."""
+        raise NotImplementedError
+
+    def motion(self, first: float, last: float) -> Tuple[float, float]:
+        """(max |v| [m/s], max |ω| [rad/s]) over [first, last]; (inf, inf) if unknown."""
+        return math.inf, math.inf
+
+
+def last_ray_time(scan: ScanData) -> float:
+    return scan.stamp + max(0.0, scan.time_increment) * (len(scan.ranges) - 1)
+
+
+class HistorySource(PoseSource):
+    """Poses from an odometry :class:`PoseHistory` of the robot's base (with its twists)
+    and the laser's fixed ``mounting`` (x, y, yaw) on it: a bag's nav_msgs/Odometry, the
+    simulator's odometry in the in-process runs.  ``tolerance`` (s): how far beyond the
+    history a ray may lie (held constant)."""
+
+    def __init__(self, history: PoseHistory, mounting: Sequence[float] = (0.0, 0.0, 0.0), tolerance: float = 0.0):
+        self.history, self.mounting, self.tolerance = history, tuple(float(v) for v in mounting), tolerance
+
+    def laser_poses(self, scan, latest, window):
+        if latest:
+            return mounted(self.history.at_or_before(last_ray_time(scan)), self.mounting), 0.0
+        return from_odometry(scan, self.history, self.mounting, self.tolerance, window), 0.0
+
+    def motion(self, first, last):
+        return self.history.max_speeds(first, last)
+
+
+class LookupSource(PoseSource):
+    """Poses from transform lookups (tf in the node, a bag's /tf in build_map): the laser
+    frame in ``fixed_frame`` per ray; for the latest odometry, the newest sample of
+    ``odometry`` (a PoseHistory of the base frame, e.g. from /odom) ⊕ the laser's
+    mounting in ``base_frame`` (looked up once; a failed lookup is retried after
+    ``retry`` s of wall time, so that a missing frame does not cost every scan tf's
+    wait).  Motion for gating from ``odometry``'s twists."""
+
+    def __init__(self, lookup: Lookup, fixed_frame: str, base_frame: str, odometry: Optional[PoseHistory] = None,
+                 retry: float = 5.0, clock: Callable[[], float] = time.monotonic):
+        self.lookup, self.fixed_frame, self.base_frame = lookup, fixed_frame, base_frame
+        self.odometry = odometry
+        self.retry, self.clock = retry, clock
+        self._mountings: Dict[str, Tuple[float, float, float]] = {}
+        self._failures: Dict[str, Tuple[float, str]] = {}
+
+    def mounting(self, laser_frame: str) -> Tuple[float, float, float]:
+        """The laser frame's fixed pose in the base frame (looked up at any time)."""
+        if laser_frame in self._mountings:
+            return self._mountings[laser_frame]
+        failed = self._failures.get(laser_frame)
+        if failed is not None and self.clock() - failed[0] < self.retry:
+            raise PoseOutOfRange(failed[1])
+        try:
+            x, y, yaw, _ = self.lookup(self.base_frame, laser_frame, 0.0)
+        except (LookupError, PoseOutOfRange, InputRejected) as error:
+            message = "no transform from {} to the base frame {}: {}".format(laser_frame, self.base_frame, error)
+            self._failures[laser_frame] = (self.clock(), message)
+            raise PoseOutOfRange(message) from None
+        self._mountings[laser_frame] = (x, y, yaw)
+        self._failures.pop(laser_frame, None)
+        return self._mountings[laser_frame]
+
+    def mounting_problem(self, laser_frame: Optional[str]) -> Optional[str]:
+        """Why the laser's mounting is unknown (None if it is known or never asked)."""
+        if laser_frame is None or laser_frame in self._mountings:
+            return None
+        failed = self._failures.get(laser_frame)
+        return failed[1] if failed else None
+
+    def laser_poses(self, scan, latest, window):
+        if latest:
+            if self.odometry is None or not len(self.odometry):
+                raise PoseOutOfRange("no odometry received yet")
+            base = self.odometry.at_or_before(last_ray_time(scan))
+            return mounted(base, self.mounting(scan.frame_id)), 0.0
+        return from_lookups(scan, self.lookup, self.fixed_frame, window)
+
+    def motion(self, first, last):
+        if self.odometry is None:
+            return math.inf, math.inf
+        return self.odometry.max_speeds(first, last)
+
+
+class FixedSource(PoseSource):
+    """One known laser pose for a scan taken at one instant (a CARMEN FLASER's logged
+    pose), with the robot's motion from ``history`` (a PoseHistory with the log's ODOM
+    velocities up to this scan), for gating."""
+
+    def __init__(self, pose, history: Optional[PoseHistory] = None):
+        self.pose = np.asarray(pose, dtype=float)
+        self.history = history
+
+    def laser_poses(self, scan, latest, window):
+        return self.pose, 0.0
+
+    def motion(self, first, last):
+        if self.history is None:
+            return math.inf, math.inf
+        return self.history.max_speeds(first, last)

@@ -15,9 +15,9 @@ import os
 import tempfile
 from typing import Dict, List, Optional
 
-from .mapping import load_preset
+from .presets import load_preset
 from .odometry_noise import LEVELS, corrupt_log
-from .commands.sources import open_records
+from .sources import open_records
 from .offline import build
 from .trajectory import Trajectory, evaluate, read_tum
 
@@ -52,7 +52,7 @@ def run_log(path: str, level: str, preset: str, seed: int = 1, workdir: Optional
         "ate": result.absolute.rmse, "ate_max": result.absolute.max,
         "relation_m": every.translation_mean, "relation_deg": every.rotation_mean_deg,
         "held_out": report.held_out.inside_share if report.held_out else math.nan,
-        "loops": session.mapper.estimator.stats.loops_closed if session.slam else 0,
+        "loops": session.statistics().get("slam", {}).get("loops_closed", 0),
         "scans_per_second": report.scans_per_second, "cells": len(session.grid.parameters()),
     }
     return row

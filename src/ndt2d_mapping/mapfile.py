@@ -7,14 +7,14 @@ files, which have no keyframes, still load)::
     version: 2
     frame_id: odom
     cell_size: 0.5
-    config: {...}          # the MappingConfig the map was built with (a preset's keys)
+    config: {...}          # the Settings the map was built with (a preset's keys)
     statistics: {...}      # cells, points, scans used and skipped (informative)
     columns: [ix, iy, n, ...]
     rows: {cells: 2, ...}  # rows of each table below (optional; detects a truncated file)
     cells:                 # one row per cell, in the order of `columns`
     - [ix, iy, n, ...]
 
-Columns by ``config.cell_update``:
+Columns by ``config.cells.cell_update``:
 
 * ``exact``: ix iy n mean_x mean_y cov_xx cov_xy cov_yy - the exact mean and the
   sample covariance (n − 1 in the denominator; zeros when n = 1) of every point seen,
@@ -65,9 +65,9 @@ import yaml
 
 from .errors import ConfigError, MapFileError, UntrustedFileError
 from . import se2
-from .mapping import MappingConfig, config_as_dict, mapping_config_from_dict
+from .presets import Settings, settings_as_dict, settings_from_dict
 from .ndt import NDTGrid
-from .safe_write import AUTO, checked_path, checked_write, write_checked
+from .safe_write import write_checked
 from .validation import (MAX_CELLS, MAX_FILE_TRAJECTORY_ROWS, MAX_FRAME_ID_LENGTH, MAX_KEYFRAMES, MAX_MAP_BLOB_BYTES,
                          MAX_MAP_FILE_BYTES, safe_yaml_load, shorten)
 
@@ -85,18 +85,6 @@ TRAJECTORY_COLUMNS = ["x", "y", "yaw"]
 KEYFRAME_COLUMNS = ["stamp", "x", "y", "yaw", "odom_known", "odom_x", "odom_y", "odom_yaw", "travel", "points"]
 EDGE_COLUMNS = ["i", "j", "x", "y", "yaw", "cov_xx", "cov_xy", "cov_x_yaw", "cov_yy", "cov_y_yaw", "cov_yaw_yaw", "loop"]
 MAX_KEYFRAME_POINTS = 100_000
-
-
-def atomic_path(path: str, check=AUTO, refuse=None, force: bool = False):
-    """A temporary path beside ``path`` that is checked and renamed over it on success
-    (:func:`ndt2d_mapping.safe_write.checked_path`; the check by default by extension)."""
-    return checked_path(path, check, refuse, force)
-
-
-def atomic_write(path: str, mode: str = "w", check=AUTO, refuse=None, force: bool = False):
-    """A stream to a temporary file beside ``path``, checked, fsynced and renamed over
-    ``path`` on success (:func:`ndt2d_mapping.safe_write.checked_write`)."""
-    return checked_write(path, mode, check, refuse, force)
 
 
 def _number(value: float) -> str:
@@ -127,7 +115,7 @@ class LoadedMap:
     """A map read from a file: its grid, config, frame and the header's statistics."""
 
     grid: NDTGrid
-    config: MappingConfig
+    config: Settings
     frame_id: str
     statistics: Dict[str, Any]
     trajectory: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -145,7 +133,7 @@ class LoadedMap:
         return se2.transform_points(poses, np.asarray(state["points"], dtype=float))
 
 
-def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "odom",
+def save_map(path: str, grid: NDTGrid, config: Settings, frame_id: str = "odom",
              statistics: Optional[Dict[str, Any]] = None, trajectory: Optional[np.ndarray] = None,
              force: bool = False, slam_state: Optional[Dict[str, Any]] = None) -> int:
     """Write ``grid`` to ``path`` atomically, checked by loading it back, and only over
@@ -154,14 +142,14 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
     target left as it was).  ``trajectory``: (P, 3) laser poses (x, y, yaw) along the
     way, kept for scoring; rows that are not finite are left out."""
     state = grid.state()
-    mode = config.ndt.cell_update
+    mode = config.cells.cell_update
     header = {
         "format": FORMAT,
         "version": VERSION,
         "created": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
         "frame_id": frame_id,
-        "cell_size": float(config.ndt.cell_size),
-        "config": {k: (float(v) if isinstance(v, float) else v) for k, v in config_as_dict(config).items()},
+        "cell_size": float(config.cells.cell_size),
+        "config": settings_as_dict(config),
         "statistics": dict(statistics or {}),
         "columns": COLUMNS[mode],
     }
@@ -175,7 +163,7 @@ def save_map(path: str, grid: NDTGrid, config: MappingConfig, frame_id: str = "o
             cov = np.column_stack([sums[:, 2] - n * mean_rel[:, 0] ** 2, sums[:, 3] - n * mean_rel[:, 0] * mean_rel[:, 1],
                                    sums[:, 4] - n * mean_rel[:, 1] ** 2]) / denominator
         cov[n <= 1] = 0.0
-        mean = index * config.ndt.cell_size + mean_rel
+        mean = index * config.cells.cell_size + mean_rel
         table = np.column_stack([index, n, mean, cov])
         body = "cells:\n" + _rows(table, 3)
         rows_written["cells"] = len(table)
@@ -244,7 +232,7 @@ def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int]) -> str:
     return text
 
 
-def _slam_state(path: str, doc: Dict[str, Any], config: MappingConfig) -> Optional[Dict[str, Any]]:
+def _slam_state(path: str, doc: Dict[str, Any], config: Settings) -> Optional[Dict[str, Any]]:
     """The keyframes and pose graph of a version-2 SLAM map (None if it has none), checked."""
     if "keyframes" not in doc:
         return None
@@ -259,7 +247,7 @@ def _slam_state(path: str, doc: Dict[str, Any], config: MappingConfig) -> Option
         row = int(np.flatnonzero((counts < 0) | (counts != np.round(counts)) | (counts > MAX_KEYFRAME_POINTS))[0]) + 1
         raise MapFileError("{}: keyframes row {}: points must be a count of at most {:,}".format(
             path, row, MAX_KEYFRAME_POINTS))
-    extent = config.ndt.max_extent
+    extent = config.cells.max_extent
     if (np.abs(frames[:, 1:3]) > extent).any() or (np.abs(frames[:, 5:7]) > extent).any():
         raise MapFileError("{}: a keyframe lies beyond max_extent ({} m)".format(path, extent))
     parts = []
@@ -367,7 +355,7 @@ def _table(path: str, doc: Dict[str, Any], key: str, columns, required: bool = T
     return np.array(rows, dtype=float).reshape(-1, len(columns))
 
 
-def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
+def load_map(path: str, expect: Optional[Settings] = None) -> LoadedMap:
     """Read and check a map file.  With ``expect``, the map must have been built with
     the same cell_size and cell_update (else it cannot be continued)."""
     try:
@@ -395,23 +383,20 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     if not isinstance(frame_id, str) or not 0 < len(frame_id) <= MAX_FRAME_ID_LENGTH:
         raise MapFileError("{}: 'frame_id' must be a frame name, got {}".format(path, shorten(frame_id, 60)))
     try:
-        config = mapping_config_from_dict(doc.get("config") or {})
+        config = settings_from_dict(doc.get("config") or {})
     except (ConfigError, TypeError) as exc:
         raise MapFileError("{}: bad 'config': {}".format(path, shorten(str(exc), 300))) from None
-    if config.ndt.min_stddev > config.ndt.cell_size or config.ellipse_sigma > 10:
-        raise MapFileError("{}: 'config': min_stddev {} m larger than the cell or ellipse_sigma {} above 10: "
-                           "not a map's configuration".format(path, config.ndt.min_stddev, config.ellipse_sigma))
     cell_size = doc.get("cell_size")
-    if cell_size != config.ndt.cell_size:
+    if cell_size != config.cells.cell_size:
         raise MapFileError("{}: cell_size {} disagrees with config cell_size {!r}".format(
-            path, shorten(cell_size, 40), config.ndt.cell_size))
-    mode = config.ndt.cell_update
+            path, shorten(cell_size, 40), config.cells.cell_size))
+    mode = config.cells.cell_update
     if doc.get("columns") != COLUMNS[mode]:
         raise MapFileError("{}: columns {} do not fit cell_update {!r} (expected {})".format(
             path, shorten(doc.get("columns"), 200), mode, COLUMNS[mode]))
     if expect is not None:
         for name in ("cell_size", "cell_update"):
-            have, want = getattr(config.ndt, name), getattr(expect.ndt, name)
+            have, want = getattr(config.cells, name), getattr(expect.cells, name)
             if have != want:
                 raise MapFileError("{}: the map was built with {} {!r}; this configuration uses {!r}, so the map "
                                    "cannot be continued".format(path, name, have, want))
@@ -419,11 +404,11 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
     if len(table) > MAX_CELLS:
         raise MapFileError("{}: {:,} cells, more than the limit of {:,}".format(path, len(table), MAX_CELLS))
     index = table[:, 0:2]
-    if len(index) and np.abs(index).max() * config.ndt.cell_size > config.ndt.max_extent + config.ndt.cell_size:
-        row = int(np.flatnonzero(np.abs(index).max(axis=1) * config.ndt.cell_size
-                                 > config.ndt.max_extent + config.ndt.cell_size)[0]) + 1
+    if len(index) and np.abs(index).max() * config.cells.cell_size > config.cells.max_extent + config.cells.cell_size:
+        row = int(np.flatnonzero(np.abs(index).max(axis=1) * config.cells.cell_size
+                                 > config.cells.max_extent + config.cells.cell_size)[0]) + 1
         raise MapFileError("{}: cells row {}: the cell lies beyond max_extent ({} m)".format(
-            path, row, config.ndt.max_extent))
+            path, row, config.cells.max_extent))
     if not np.array_equal(index, np.round(index)):
         raise MapFileError("{}: cell indices ix, iy must be integers".format(path))
     index = index.astype(np.int64)
@@ -432,7 +417,7 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
         row = int(np.flatnonzero((n < 1) | (n != np.round(n)))[0]) + 1
         raise MapFileError("{}: cells row {}: n must be a positive integer".format(path, row))
     n = n.astype(np.int64)
-    size = config.ndt.cell_size
+    size = config.cells.cell_size
     column = {name: i for i, name in enumerate(COLUMNS[mode])}
     mean = table[:, [column["mean_x"], column["mean_y"]]]
     outside = np.any((mean < index * size - 1e-6) | (mean > (index + 1) * size + 1e-6), axis=1)
@@ -464,7 +449,7 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
                                          k * cxx + n * mean_rel[:, 0] ** 2, k * cxy + n * mean_rel[:, 0] * mean_rel[:, 1],
                                          k * cyy + n * mean_rel[:, 1] ** 2])
         state["fits"] = np.zeros(len(n), dtype=np.int64)
-        if config.ndt.split_mixed_cells and doc.get("quarters") is not None:
+        if config.cells.split_mixed_cells and doc.get("quarters") is not None:
             state["quarters"] = _quarters_from_blobs(path, doc, n, size)
     else:
         fits = table[:, 3]
@@ -485,7 +470,7 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
         state["pending"], state["pending_slot"] = pending[:, 2:4], slots
         if mode == "window":
             history = _table(path, doc, "history", HISTORY_COLUMNS, required=False)
-            k = config.ndt.window_size
+            k = config.cells.window_size
             hist = np.zeros((len(n), k, 5))
             hslots = _slots(path, index, history[:, 0:2], "history")
             position = history[:, 2].astype(np.int64)
@@ -494,7 +479,7 @@ def load_map(path: str, expect: Optional[MappingConfig] = None) -> LoadedMap:
             hist[hslots, position] = history[:, 3:8]
             state["history"] = hist
     try:
-        grid = NDTGrid.from_state(config.ndt, state)
+        grid = NDTGrid.from_state(config.cells, state)
     except ValueError as exc:
         raise MapFileError("{}: {}".format(path, exc)) from None
     trajectory = _table(path, doc, "trajectory", TRAJECTORY_COLUMNS, required=False)

@@ -15,7 +15,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
-from .mapfile import atomic_write
+from .safe_write import checked_write
 from .ndt import CellArrays
 
 OCCUPIED, FREE, UNKNOWN = 100, 0, -1
@@ -148,10 +148,10 @@ def write_map_server(grid: OccupancyGrid, yaml_path: str) -> str:
     image[grid.data == FREE] = 254
     image[grid.data == OCCUPIED] = 0
     image = image[::-1]  # image rows run top-down
-    with atomic_write(pgm_path, "wb") as stream:
+    with checked_write(pgm_path, "wb") as stream:
         stream.write("P5\n# ndt2d_mapping occupancy export\n{} {}\n255\n".format(grid.width, grid.height).encode())
         stream.write(image.tobytes())
-    with atomic_write(yaml_path) as stream:
+    with checked_write(yaml_path) as stream:
         stream.write("image: {}\nresolution: {}\norigin: [{}, {}, 0.0]\nnegate: 0\noccupied_thresh: 0.65\n"
                      "free_thresh: 0.196\n".format(os.path.basename(pgm_path), grid.resolution,
                                                    grid.origin[0], grid.origin[1]))

@@ -78,6 +78,19 @@ class PoseHistory:
         pose[2] = math.remainder(pose[2], 2 * math.pi)
         return float(self._t[self._n - 1]), pose, self._twist[self._n - 1].copy()
 
+    def at_or_before(self, t: float) -> np.ndarray:
+        """The pose (3,) of the newest sample at or before ``t`` (the latest odometry at
+        that time), yaw wrapped; raises :class:`PoseOutOfRange` if none is that old."""
+        if not self._n:
+            raise PoseOutOfRange("no pose received yet")
+        index = int(np.searchsorted(self._t[:self._n], t, side="right")) - 1
+        if index < 0:
+            raise PoseOutOfRange("poses are known from {:.3f} s, asked for the latest at {:.3f} s".format(
+                self._t[0], t))
+        pose = self._pose[index].copy()
+        pose[2] = math.remainder(pose[2], 2 * math.pi)
+        return pose
+
     def interpolate(self, times, tolerance: float = 0.0) -> np.ndarray:
         """(len(times), 3) poses at ``times``, yaw wrapped to [-π, π].  Raises
         :class:`PoseOutOfRange` if a time is outside the history by more than ``tolerance``."""

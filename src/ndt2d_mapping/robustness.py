@@ -117,29 +117,25 @@ def make_jobs(logs: Sequence[str], models: Sequence[str], seeds: Sequence[int],
 # ----------------------------------------------------------------------- one run
 def import_mapping() -> None:
     """Import what :func:`map_log` uses (a worker does it once, before its first run)."""
-    from .commands import sources  # noqa: F401
-    from . import mapping, offline  # noqa: F401
+    from . import offline, presets, sources  # noqa: F401
 
 
 def map_log(raw_path: str, pose_mode: str, preset: str = DEFAULT_PRESET):
-    """Map a raw CARMEN log with ``preset``: the one door to the mapping (today
-    ``commands.sources.open_records`` + ``offline.build``).  ``pose_mode``: FLASER pose to
+    """Map a raw CARMEN log with ``preset`` through the one front end (``sources.open_records``
+    + ``offline.build``, as build_map does).  ``pose_mode``: FLASER pose to
     use ('corrected': the odometry of a raw log, 'none': laser only).  Returns
     (trajectory records: (stamp [s], laser pose (3,)) of every scan mapped, stats
     {scans, seconds, scans_per_second (the mapping alone, the log read beforehand),
     loops, cells}, the session)."""
-    from .commands.sources import open_records
-    from .mapping import load_preset
     from .offline import build
+    from .presets import load_preset
+    from .sources import open_records
 
     config = load_preset(preset)
     records, _ = open_records(raw_path, pose=pose_mode)
     records = list(records)          # read first: scans/s is the mapping's alone
     session, report = build(config, iter(records), raw_path)
-    try:
-        loops = int(session.mapper.estimator.stats.loops_closed) if session.slam else 0
-    except AttributeError:
-        loops = -1
+    loops = int(session.statistics().get("slam", {}).get("loops_closed", 0))
     stats = {"scans": report.scans_read, "seconds": report.seconds, "scans_per_second": report.scans_per_second,
              "loops": loops, "cells": len(session.grid.parameters())}
     return report.trajectory, stats, session
@@ -177,7 +173,7 @@ def run_job(job: Job, preset: str = DEFAULT_PRESET, workdir: Optional[str] = Non
     the truth's frame, after the ATE's alignment)."""
     from .carmen import CarmenScan, read_carmen
     from .errors import LogFormatError, TrajectoryError
-    from .trajectory import Trajectory, absolute_trajectory_error, evaluate, read_tum
+    from .trajectory import Trajectory, absolute_trajectory_error, evaluate, read_tum, relation_errors
 
     noise, pose_mode = model_spec(job.model)
     cls = model_class(job.model)
@@ -185,7 +181,8 @@ def run_job(job: Job, preset: str = DEFAULT_PRESET, workdir: Optional[str] = Non
                               "target": TARGETS[cls], "error": None}
     nan = math.nan
     row.update(scans=0, ate=nan, ate_max=nan, success=False, relation_m=nan, relation_deg=nan, relation_all_m=nan,
-               relation_all_deg=nan, odometry_ate=nan, scans_per_second=nan, seconds=nan, loops=0, cells=0)
+               relation_all_deg=nan, odometry_ate=nan, odometry_relation_m=nan, odometry_relation_deg=nan,
+               scans_per_second=nan, seconds=nan, loops=0, cells=0)
     try:
         with tempfile.TemporaryDirectory(dir=workdir) as folder:
             raw, truth = os.path.join(folder, "raw.log"), os.path.join(folder, "truth.tum")
@@ -194,6 +191,8 @@ def run_job(job: Job, preset: str = DEFAULT_PRESET, workdir: Optional[str] = Non
             if pose_mode != "none":    # the odometry alone, for the picture of how hard the run was
                 odometry = np.array([r.pose for r in read_carmen(raw) if isinstance(r, CarmenScan)], dtype=float)
                 row["odometry_ate"] = absolute_trajectory_error(reference.poses, odometry).rmse
+                local = relation_errors(reference.poses, odometry, (1,))[0]
+                row.update(odometry_relation_m=local.translation_mean, odometry_relation_deg=local.rotation_mean_deg)
             records, stats, session = map_log(raw, pose_mode, preset)
         row.update(stats)
         result = evaluate(reference, Trajectory.from_records(records, source=job.model))

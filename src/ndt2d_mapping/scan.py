@@ -10,13 +10,9 @@ from typing import Tuple
 import numpy as np
 
 from .errors import InputRejected
+from .reasons import Reason
 from .validation import check_scan_header
 
-# Reasons a scan is skipped, as counted in the statistics (and those of
-# ndt2d_mapping.validation: bad_header, bad_time, too_many_beams, bad_frame_id).
-LENGTH_MISMATCH = "length_mismatch"
-ZERO_INCREMENT = "zero_increment"
-NO_VALID_RANGES = "no_valid_ranges"
 
 
 class ScanRejected(InputRejected):
@@ -56,18 +52,18 @@ def validate_scan(scan: ScanData, length_tolerance: int = 1) -> np.ndarray:
     except InputRejected as rejected:
         raise ScanRejected(rejected.reason, str(rejected)) from None
     if scan.angle_increment == 0.0:
-        raise ScanRejected(ZERO_INCREMENT, "angle_increment is zero")
+        raise ScanRejected(Reason.ZERO_INCREMENT, "angle_increment is zero")
     count = len(scan.ranges)
     expected = (scan.angle_max - scan.angle_min) / scan.angle_increment + 1.0
     if not abs(count - expected) <= length_tolerance + 1e-6:
-        raise ScanRejected(LENGTH_MISMATCH, "{} ranges, but angle_min/angle_max/angle_increment describe {:.1f}".format(
+        raise ScanRejected(Reason.LENGTH_MISMATCH, "{} ranges, but angle_min/angle_max/angle_increment describe {:.1f}".format(
             count, expected))
     ranges = np.asarray(scan.ranges, dtype=float)
     range_max = scan.range_max if not math.isnan(scan.range_max) else math.inf
     # (Comparisons with NaN are simply False; numpy does not warn about them.)
     valid = np.isfinite(ranges) & (ranges >= scan.range_min) & (ranges <= range_max)
     if not valid.any():
-        raise ScanRejected(NO_VALID_RANGES, "none of the {} ranges is finite and within [{}, {}]".format(
+        raise ScanRejected(Reason.NO_VALID_RANGES, "none of the {} ranges is finite and within [{}, {}]".format(
             count, scan.range_min, scan.range_max))
     return valid
 

@@ -1,6 +1,6 @@
 """The inputs of the offline commands: a CARMEN log or a rosbag, told apart by content.
 The rosbag reader is ROS-side code (rosbag, message types: ``nodes/bag_io``); the
-mapping core (``offline``) only takes the (scan, poses) records either yields."""
+mapping core (``offline``) only takes the (scan, pose source) records either yields."""
 from __future__ import annotations
 
 import zlib
@@ -8,10 +8,9 @@ from typing import Iterator, Optional, Tuple
 
 import numpy as np
 
-from ..carmen import CarmenLog
-from ..errors import LogFormatError, UntrustedFileError
-from ..offline import carmen_records
-from ..validation import read_bounded_lines
+from .carmen import CarmenLog, carmen_scans
+from .errors import LogFormatError, UntrustedFileError
+from .validation import read_bounded_lines
 
 
 def open_records(path: str, **options) -> Tuple[Iterator[Tuple[object, np.ndarray]], object]:
@@ -23,22 +22,20 @@ def open_records(path: str, **options) -> Tuple[Iterator[Tuple[object, np.ndarra
     except OSError as exc:
         raise LogFormatError("{}: cannot open: {}".format(path, exc.strerror or exc)) from None
     if head.startswith(b"#ROSBAG V2.0"):
-        from ..nodes.bag_io import BagLog, bag_records  # rosbag needs the ROS Python packages
+        from .nodes.bag_io import BagLog, bag_records  # rosbag needs the ROS Python packages
 
         log = BagLog()
-        bag_options = {k: options[k] for k in ("topic", "odom_topic", "fixed_frame", "keep_partial", "deskew_window")
-                       if k in options}
+        bag_options = {k: options[k] for k in ("topic", "odom_topic", "fixed_frame", "keep_partial") if k in options}
         return bag_records(path, log=log, **bag_options), log
     log = CarmenLog()
     carmen_options = {k: options[k] for k in ("pose", "laser_offset", "geometry", "keep_partial") if k in options}
-    return carmen_records(path, log=log, **carmen_options), log
-
+    return carmen_scans(path, log=log, **carmen_options), log
 
 
 def count_scans(path: str) -> Optional[int]:
     """Number of FLASER lines of a CARMEN log (for a progress bar), None for bags."""
     try:
-        from ..carmen import open_log
+        from .carmen import open_log
 
         with open(path, "rb") as probe:
             if probe.read(13).startswith(b"#ROSBAG V2.0"):

@@ -104,12 +104,12 @@ def write_tum(path: str, stamps, poses, comments: Sequence[str] = ()) -> None:
     ``comments``: extra ``#`` lines after the header.  Raises TrajectoryError for
     non-finite values or timestamps that do not increase (they could not be read back
     or associated)."""
-    from .mapfile import atomic_write
+    from .safe_write import checked_write
 
     stamps, poses = _check_arrays(stamps, poses, path)
     lines = [TUM_HEADER] + ["# " + c for c in comments]
     lines += [format_tum_line(t, p) for t, p in zip(stamps, poses)]
-    with atomic_write(path) as stream:
+    with checked_write(path) as stream:
         stream.write("\n".join(lines) + "\n")
 
 

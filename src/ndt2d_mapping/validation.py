@@ -19,6 +19,7 @@ import re
 from typing import Any, Iterable, Optional, Sequence, Tuple
 
 from .errors import InputRejected, UntrustedFileError
+from .reasons import Reason
 
 # ------------------------------------------------------------------ limits
 ROS_TIME_MAX = 4294967295.0       # s: ROS time is uint32 seconds (+ nanoseconds); tf2 aborts beyond
@@ -50,14 +51,6 @@ MAX_QUEUED_SCANS = 50             # scans waiting for the mapper; older ones are
 MAX_TF_FRAMES = 10_000            # distinct tf frames a node accepts (tf2 keeps a cache for each)
 MAX_TF_AHEAD = 10.0               # s a transform may be stamped ahead of the clock (tf2 would prune
                                   # every older transform of that frame to make room for it)
-
-# Reasons an input is rejected (counted under these names).
-BAD_HEADER = "bad_header"         # a LaserScan field that is not finite or out of bounds
-BAD_TIME = "bad_time"             # a stamp outside ROS time, or a sweep longer than MAX_SCAN_DURATION
-TOO_MANY_BEAMS = "too_many_beams"
-BAD_FRAME_ID = "bad_frame_id"     # empty, too long or not printable
-BAD_POSE = "bad_pose"             # a pose, twist or quaternion that is not finite / not a rotation
-DROPPED = "dropped"               # a scan dropped from a full queue (the oldest first)
 
 
 def shorten(value: Any, limit: int = 80) -> str:
@@ -95,7 +88,7 @@ def is_finite(*values: float) -> bool:
         return False
 
 
-def check_finite(what: str, value, reason: str = BAD_HEADER) -> float:
+def check_finite(what: str, value, reason: str = Reason.BAD_HEADER) -> float:
     if not is_finite(value):
         raise InputRejected(reason, "{} is not a finite number: {}".format(what, shorten(value, 40)))
     return float(value)
@@ -107,7 +100,7 @@ def check_ros_time(seconds: float, what: str = "stamp") -> float:
     that must precede every ``rospy.Time`` and tf2 call (tf2's C++ aborts the process on
     a time beyond the 32-bit range)."""
     if not is_finite(seconds) or not 0.0 <= seconds <= ROS_TIME_MAX:
-        raise InputRejected(BAD_TIME, "{} {} s is outside ROS time (0 to {:.0f} s)".format(
+        raise InputRejected(Reason.BAD_TIME, "{} {} s is outside ROS time (0 to {:.0f} s)".format(
             what, shorten(seconds, 40), ROS_TIME_MAX))
     return float(seconds)
 
@@ -128,10 +121,10 @@ def check_stamp_window(first: float, last: float, now: float, max_age: float, ma
     if now <= 0.0:
         return
     if last < now - max_age:
-        raise InputRejected(BAD_TIME, "stamp {:.3f} s is {:.1f} s older than the clock (tf keeps {:.0f} s)".format(
+        raise InputRejected(Reason.BAD_TIME, "stamp {:.3f} s is {:.1f} s older than the clock (tf keeps {:.0f} s)".format(
             first, now - last, max_age))
     if first > now + max_ahead:
-        raise InputRejected(BAD_TIME, "stamp {:.3f} s is {:.1f} s ahead of the clock".format(first, first - now))
+        raise InputRejected(Reason.BAD_TIME, "stamp {:.3f} s is {:.1f} s ahead of the clock".format(first, first - now))
 
 
 # ------------------------------------------------------------------ frames, poses
@@ -139,15 +132,15 @@ def check_frame_id(frame_id: Any, what: str = "frame_id") -> str:
     """A tf frame id, with tf1's leading '/' removed (tf2 refuses it, and logs on every
     attempt); raises for an empty, over-long or non-printable one."""
     if not isinstance(frame_id, str):
-        raise InputRejected(BAD_FRAME_ID, "{} is not text: {}".format(what, shorten(frame_id, 40)))
+        raise InputRejected(Reason.BAD_FRAME_ID, "{} is not text: {}".format(what, shorten(frame_id, 40)))
     if len(frame_id) > MAX_FRAME_ID_LENGTH:
-        raise InputRejected(BAD_FRAME_ID, "{} is {} characters long (at most {}): {}".format(
+        raise InputRejected(Reason.BAD_FRAME_ID, "{} is {} characters long (at most {}): {}".format(
             what, len(frame_id), MAX_FRAME_ID_LENGTH, shorten(frame_id, 40)))
     name = frame_id.lstrip("/")
     if not name:
-        raise InputRejected(BAD_FRAME_ID, "{} is empty".format(what))
+        raise InputRejected(Reason.BAD_FRAME_ID, "{} is empty".format(what))
     if not name.isprintable() or any(c.isspace() for c in name):
-        raise InputRejected(BAD_FRAME_ID, "{} holds spaces or unprintable characters: {}".format(
+        raise InputRejected(Reason.BAD_FRAME_ID, "{} holds spaces or unprintable characters: {}".format(
             what, shorten(frame_id, 40)))
     return name
 
@@ -156,10 +149,10 @@ def yaw_of_quaternion(x: float, y: float, z: float, w: float, what: str = "orien
     """The yaw of a quaternion that is a rotation (finite, unit length within tf2's
     tolerance); an all-zero quaternion (an unset field) is refused, not read as 0."""
     if not is_finite(x, y, z, w):
-        raise InputRejected(BAD_POSE, "{} is not finite: ({}, {}, {}, {})".format(what, x, y, z, w))
+        raise InputRejected(Reason.BAD_POSE, "{} is not finite: ({}, {}, {}, {})".format(what, x, y, z, w))
     norm = math.sqrt(x * x + y * y + z * z + w * w)
     if abs(norm - 1.0) > QUATERNION_TOLERANCE:
-        raise InputRejected(BAD_POSE, "{} is not a rotation: |q| = {:.4g}".format(what, norm))
+        raise InputRejected(Reason.BAD_POSE, "{} is not a rotation: |q| = {:.4g}".format(what, norm))
     from .se2 import quaternion_to_yaw
 
     return quaternion_to_yaw(x, y, z, w)
@@ -170,11 +163,11 @@ def check_pose(pose: Sequence[float], what: str = "pose", limit: Optional[float]
     try:
         x, y, yaw = (float(v) for v in pose)
     except (TypeError, ValueError):
-        raise InputRejected(BAD_POSE, "{} is not (x, y, yaw): {}".format(what, shorten(pose, 60))) from None
+        raise InputRejected(Reason.BAD_POSE, "{} is not (x, y, yaw): {}".format(what, shorten(pose, 60))) from None
     if not is_finite(x, y, yaw):
-        raise InputRejected(BAD_POSE, "{} is not finite: ({}, {}, {})".format(what, x, y, yaw))
+        raise InputRejected(Reason.BAD_POSE, "{} is not finite: ({}, {}, {})".format(what, x, y, yaw))
     if limit is not None and (abs(x) > limit or abs(y) > limit):
-        raise InputRejected(BAD_POSE, "{} ({:.4g}, {:.4g}) lies beyond {} m".format(what, x, y, limit))
+        raise InputRejected(Reason.BAD_POSE, "{} ({:.4g}, {:.4g}) lies beyond {} m".format(what, x, y, limit))
     return x, y, yaw
 
 
@@ -211,18 +204,18 @@ def check_scan_header(stamp: float, beams: int, angle_min: float, angle_max: flo
     except TypeError:
         pass
     if beams > MAX_BEAMS:
-        raise InputRejected(TOO_MANY_BEAMS, "{} beams (at most {})".format(beams, MAX_BEAMS))
+        raise InputRejected(Reason.TOO_MANY_BEAMS, "{} beams (at most {})".format(beams, MAX_BEAMS))
     for name, value in (("angle_min", angle_min), ("angle_max", angle_max), ("angle_increment", angle_increment),
                         ("time_increment", time_increment), ("range_min", range_min)):
         check_finite(name, value)
     if isinstance(range_max, bool) or not isinstance(range_max, numbers.Real):   # NaN: no upper limit
-        raise InputRejected(BAD_HEADER, "range_max is not a number: {}".format(shorten(range_max, 40)))
+        raise InputRejected(Reason.BAD_HEADER, "range_max is not a number: {}".format(shorten(range_max, 40)))
     for name, value in (("angle_min", angle_min), ("angle_max", angle_max)):
         if abs(value) > MAX_ANGLE:
-            raise InputRejected(BAD_HEADER, "{} {:.4g} rad lies beyond ±4π".format(name, value))
+            raise InputRejected(Reason.BAD_HEADER, "{} {:.4g} rad lies beyond ±4π".format(name, value))
     duration = abs(time_increment) * max(0, beams - 1)
     if duration > MAX_SCAN_DURATION:
-        raise InputRejected(BAD_TIME, "time_increment {:.4g} s makes a {:.4g} s sweep (at most {} s)".format(
+        raise InputRejected(Reason.BAD_TIME, "time_increment {:.4g} s makes a {:.4g} s sweep (at most {} s)".format(
             time_increment, duration, MAX_SCAN_DURATION))
     check_ros_time(stamp, "stamp")
     check_ros_time(stamp + time_increment * max(0, beams - 1), "the last ray's time")

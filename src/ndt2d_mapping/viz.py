@@ -17,6 +17,18 @@ from .occupancy import map_bounds
 INITIAL_VIEW = 10.0  # m, side of the first view (thesis: 10 m × 10 m)
 
 
+def offscreen_figure(figsize, dpi: int):
+    """A matplotlib Figure on its own Agg canvas, never registered with pyplot: safe to
+    draw and save from any thread, even while a Tk map window runs in the main one
+    (pyplot's figures belong to the GUI's thread; Tk aborts the process otherwise)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=figsize, dpi=dpi)
+    FigureCanvasAgg(figure)
+    return figure
+
+
 def use_backend(show_window: bool) -> str:
     """Pick a matplotlib backend before pyplot is imported: an interactive one when a
     window is wanted and a display exists, else Agg.  Returns the backend's name."""
@@ -51,15 +63,23 @@ class MapFigure:
 
     def __init__(self, k: float = 3.0, title: str = "NDT map", figsize=(8, 8), dpi: int = 100,
                  ellipse_color=(0.12, 0.35, 0.75), edges: bool = False,
-                 on_save: Optional[Callable[[], Sequence[str]]] = None, window_png: Optional[str] = None):
+                 on_save: Optional[Callable[[], Sequence[str]]] = None, window_png: Optional[str] = None,
+                 offscreen: bool = False):
         """``edges``: outline every ellipse (nicer pictures, but drawing takes about
-        2.5 times as long); the live window fills them only."""
-        import matplotlib.pyplot as plt
+        2.5 times as long); the live window fills them only.  ``offscreen``: a picture
+        only (:func:`offscreen_figure`, any thread), not a window."""
         from matplotlib.collections import EllipseCollection
 
         self._EllipseCollection = EllipseCollection
         self.k = k
-        self.figure, self.ax = plt.subplots(figsize=figsize, dpi=dpi)
+        self.offscreen = offscreen
+        if offscreen:
+            self.figure = offscreen_figure(figsize, dpi)
+            self.ax = self.figure.add_subplot(1, 1, 1)
+        else:
+            import matplotlib.pyplot as plt
+
+            self.figure, self.ax = plt.subplots(figsize=figsize, dpi=dpi)
         # datalim: the limits, not the box, give way to the equal aspect.
         self.ax.set_aspect("equal", adjustable="datalim")
         self.ax.set_xlabel("x [m]")
@@ -251,12 +271,14 @@ class MapFigure:
     def save(self, path: str, tight: bool = True) -> None:
         """Write a PNG atomically (a full drawing); ``tight``: cropped to what is drawn,
         else the whole window."""
-        from .mapfile import atomic_write
+        from .safe_write import checked_write
 
-        with atomic_write(path, "wb") as stream:
+        with checked_write(path, "wb") as stream:
             self.figure.savefig(stream, format="png", bbox_inches="tight" if tight else None)
 
     def close(self) -> None:
+        if self.offscreen:
+            return
         import matplotlib.pyplot as plt
 
         plt.close(self.figure)
@@ -266,7 +288,7 @@ def save_map_png(path: str, cells: CellArrays, k: float = 3.0, pose=None, path_x
                  subtitle: str = "", truth=None, size_inches: float = 9.0) -> None:
     """One-shot picture of a map (with the true surfaces under it when ``truth`` is a
     ``Footprint``)."""
-    figure = MapFigure(k=k, title=title, figsize=(size_inches, size_inches), dpi=110, edges=True)
+    figure = MapFigure(k=k, title=title, figsize=(size_inches, size_inches), dpi=110, edges=True, offscreen=True)
     try:
         if truth is not None:
             figure.draw_truth(truth.segments(), truth.circles)
@@ -288,13 +310,14 @@ def save_trajectory_png(path: str, reference_xy, estimate_xy, errors, title: str
     and the estimate (``estimate_xy`` (M, 2) m, matched pose by pose with
     ``reference_xy`` (M, 2), already aligned) coloured by ``errors`` (M,) [m]; on the
     right the error along the trajectory.  Written atomically."""
-    import matplotlib.pyplot as plt
+    from matplotlib import colormaps
     from matplotlib.collections import LineCollection
 
     reference_xy = np.asarray(reference_xy, dtype=float).reshape(-1, 2)
     estimate_xy = np.asarray(estimate_xy, dtype=float).reshape(-1, 2)
     errors = np.asarray(errors, dtype=float).reshape(-1)
-    figure, (ax, ax_error) = plt.subplots(1, 2, figsize=(13, 6), dpi=100, gridspec_kw={"width_ratios": [3, 2]})
+    figure = offscreen_figure((13, 6), 100)
+    ax, ax_error = figure.subplots(1, 2, gridspec_kw={"width_ratios": [3, 2]})
     ax.plot(reference_xy[:, 0], reference_xy[:, 1], "-", color="0.55", linewidth=1.2, label=labels[0], zorder=1)
     top = max(float(errors.max()) if len(errors) else 0.0, 1e-6)
     if len(estimate_xy) >= 2:
@@ -312,7 +335,7 @@ def save_trajectory_png(path: str, reference_xy, estimate_xy, errors, title: str
     from matplotlib.lines import Line2D
 
     ax.legend([Line2D([], [], color="0.55", linewidth=1.2),
-               Line2D([], [], color=plt.get_cmap("viridis")(0.5), linewidth=1.6),
+               Line2D([], [], color=colormaps["viridis"](0.5), linewidth=1.6),
                Line2D([], [], marker="o", color="0.3", linestyle="none", markersize=5)],
               [labels[0], labels[1] + ", coloured by its error", "start"], loc="best", fontsize=8)
     ax.grid(True, linewidth=0.3)
@@ -325,24 +348,20 @@ def save_trajectory_png(path: str, reference_xy, estimate_xy, errors, title: str
 
 
 def _save_figure(figure, path: str, title: str, title_size: int) -> None:
-    """Title, lay out, write ``path`` atomically (checked as a PNG), close."""
-    import matplotlib.pyplot as plt
-
-    from .mapfile import atomic_write
+    """Title, lay out, write ``path`` atomically (checked as a PNG)."""
+    from .safe_write import checked_write
 
     if title:
         figure.suptitle(title, fontsize=title_size)
     figure.tight_layout()
-    with atomic_write(path, "wb") as stream:
+    with checked_write(path, "wb") as stream:
         figure.savefig(stream, format="png")
-    plt.close(figure)
 
 
 def save_comparison_png(path: str, panels, truth=None, title: str = "", k: float = 3.0, panel_size: float = 5.0) -> None:
     """Maps side by side, in the manner of the thesis's Fig. 3.9-3.12: ``panels`` is a
     list of (title, CellArrays, path (P, 2) or None); ``truth`` a Footprint drawn in grey
     under each.  Written atomically."""
-    import matplotlib.pyplot as plt
     from matplotlib.collections import EllipseCollection, LineCollection
 
     bounds = truth.bounds() if truth is not None else None
@@ -351,8 +370,8 @@ def save_comparison_png(path: str, panels, truth=None, title: str = "", k: float
     columns = min(len(panels), 2 if aspect >= 1.3 and len(panels) >= 4 else (3 if len(panels) > 4 else 4))
     rows = int(math.ceil(len(panels) / columns))
     width = panel_size * (1.4 if columns == 2 else 1.0)
-    figure, axes = plt.subplots(rows, columns, figsize=(width * columns, width / max(aspect, 0.5) * rows + 0.6),
-                                dpi=110, squeeze=False)
+    figure = offscreen_figure((width * columns, width / max(aspect, 0.5) * rows + 0.6), 110)
+    axes = figure.subplots(rows, columns, squeeze=False)
     for ax in axes.flat[len(panels):]:
         ax.axis("off")
     for ax, (name, cells, path_xy) in zip(axes.flat, panels):

@@ -205,28 +205,32 @@ def collect_scans(world: str = "willow_garage", seconds: float = 120.0):
 
 
 def bench_map(scans) -> None:
-    from ..mapping import Mapper, load_preset
+    from ..laser_poses import FixedSource
     from ..ndt import ReferenceGrid
+    from ..presets import load_preset
     from ..scan import scan_points
+    from ..session import Session
 
     print("map update per 720-ray scan ({} scans of willow_garage, per-ray poses; validation, (3.1)/(3.2), "
           "binning and cell update; best of 3 passes):".format(len(scans)))
     for preset, label in (("known_poses", "exact (known_poses)"), ("thesis_unconstrained", "thesis, vectorised")):
-        config = replace(load_preset(preset), gating="none")
-        for scan, poses in scans[:20]:  # warm-up
-            Mapper(config).integrate(scan, poses)
+        config = load_preset(preset, {"frontend.gating": "none"})
+        sources = [FixedSource(poses) for _, poses in scans]
+        warm = Session(config)
+        for (scan, _), source in zip(scans[:20], sources):  # warm-up
+            warm.process(scan, source)
         per_scan = math.inf
         for _ in range(3):   # best of three passes over the scans, each on a new map
-            mapper = Mapper(config)
+            session = Session(config)
             started = time.perf_counter()
-            for scan, poses in scans:
-                mapper.integrate(scan, poses)
+            for (scan, _), source in zip(scans, sources):
+                session.process(scan, source)
             per_scan = min(per_scan, (time.perf_counter() - started) / len(scans))
         report("map_update_us/" + preset, 1e6 * per_scan, "{:<28} {:7.1f} us per scan ({:,.0f} scans/s), {} cells".format(
-            label, 1e6 * per_scan, 1 / per_scan, len(mapper.grid)))
+            label, 1e6 * per_scan, 1 / per_scan, len(session.grid)))
     # The thesis's own order: every point binned one at a time, then every cell refitted after each scan.
     config = load_preset("thesis_unconstrained")
-    grid = ReferenceGrid(config.ndt)
+    grid = ReferenceGrid(config.cells)
     marks = sorted({len(scans) // 8, len(scans) // 2, len(scans) - 1})
     started = time.perf_counter()
     for index, (scan, poses) in enumerate(scans):
@@ -244,9 +248,10 @@ def bench_match(scans) -> None:
     """Scan-to-map NDT matching, timed call by call during SLAM over the willow_garage
     scans with the simulator's realistic wheel odometry drift added to their poses."""
     from .. import se2
-    from ..mapping import load_preset
+    from ..laser_poses import FixedSource
+    from ..presets import load_preset
+    from ..session import Session
     from ..slam import estimator as estimator_module
-    from ..slam.mapper import SlamMapper
 
     config = load_preset("default")
     timings: List[float] = []
@@ -269,18 +274,18 @@ def bench_match(scans) -> None:
             d = math.hypot(step[0], step[1])
             odom = se2.compose(odom, (1.015 * step[0], 1.015 * step[1], step[2] + 0.0147 * d))
         correction = se2.compose(odom, se2.inverse(first))
-        drifted.append((scan, se2.compose(correction, poses)))
+        drifted.append((scan, FixedSource(se2.compose(correction, poses))))
         previous = first
     estimator_module.match = timed
     try:
-        mapper = SlamMapper(config)
+        session = Session(config)
         started = time.perf_counter()
-        for scan, poses in drifted:
-            mapper.integrate(scan, poses)
+        for scan, source in drifted:
+            session.process(scan, source)
         total = time.perf_counter() - started
     finally:
         estimator_module.match = original
-    stats = mapper.estimator.stats
+    slam = session.statistics()["slam"]
     ms = 1000.0 * np.array(timings)
     report("match_ms/median", float(np.median(ms)),
            "scan-to-map match per 720-ray scan (NDT 1.0 + 0.5 m levels, point-to-line refinement): median {:.2f} ms, "
@@ -288,13 +293,12 @@ def bench_match(scans) -> None:
     report("slam_ms_per_scan", 1000.0 * total / len(drifted),
            "SLAM per scan in all (matching, keyframes, loop closure, ISAM2): {:.2f} ms ({} scans: {} matched, {} "
            "carried by odometry, {} keyframes, {} loop closures)".format(
-               1000.0 * total / len(drifted), len(drifted), stats.matched, stats.predicted, stats.keyframes,
-               stats.loops_closed))
-    keyframes = mapper.estimator.keyframes
-    report("keyframe_bytes", keyframes.nbytes / max(1, len(keyframes)),
-           "keyframe storage: {:,.0f} bytes per keyframe on average (at most 8 x keyframe_max_points {} + 56 = {:,})"
-           "".format(keyframes.nbytes / max(1, len(keyframes)), config.slam.keyframe_max_points,
-                     8 * config.slam.keyframe_max_points + 56))
+               1000.0 * total / len(drifted), len(drifted), slam["scans_matched"], slam["scans_predicted"],
+               slam["keyframes"], slam["loops_closed"]))
+    per_keyframe = slam["keyframe_bytes"] / max(1, slam["keyframes"])
+    report("keyframe_bytes", per_keyframe,
+           "keyframe storage: {:,.0f} bytes per keyframe on average (at most 8 x keyframes.max_points {} + 56 = {:,})"
+           "".format(per_keyframe, config.keyframes.max_points, 8 * config.keyframes.max_points + 56))
 
 
 def bench_draw(count: int = 10000) -> None:
@@ -337,18 +341,21 @@ def bench_draw(count: int = 10000) -> None:
 
 
 def bench_memory(scans) -> None:
-    from ..mapping import Mapper, load_preset
+    from ..laser_poses import FixedSource
     from ..occupancy import map_bounds, occupancy_grid_size
+    from ..presets import load_preset
+    from ..session import Session
 
     print("memory (exact cells vs a 0.05 m occupancy grid covering the same ellipses):")
-    mapper = Mapper(load_preset("known_poses"))
+    session = Session(load_preset("known_poses"))
     for scan, poses in scans:
-        mapper.integrate(scan, poses)
-    cells = mapper.grid.parameters()
+        session.process(scan, FixedSource(poses))
+    grid = session.grid
+    cells = grid.parameters()
     width, height = occupancy_grid_size(map_bounds(cells, 3.0), 0.05)
-    nbytes = mapper.grid.nbytes()
+    nbytes = grid.nbytes()
     report("memory/map_bytes", nbytes, "willow_garage after {} scans: {:,} cells, {:,} bytes ({:.0f} per cell)".format(
-        len(scans), len(mapper.grid), nbytes, nbytes / max(1, len(mapper.grid))))
+        len(scans), len(grid), nbytes, nbytes / max(1, len(grid))))
     report("memory/occupancy_bytes", width * height, "0.05 m occupancy grid {} x {} px: {:,} bytes -> {:.1f}x the "
                                                      "map".format(width, height, width * height, width * height / nbytes))
 
@@ -429,15 +436,16 @@ def bench_build() -> None:
     run so that their ratio holds."""
     import tempfile
 
-    from ..mapping import load_preset
+    from ..carmen import carmen_scans
     from ..odometry_noise import MODERATE, corrupt_log
-    from ..offline import build, carmen_records
+    from ..offline import build
+    from ..presets import load_preset
     from ..trajectory import Trajectory, evaluate, read_tum
 
     if not os.path.isfile(FREIBURG):
         print("build_map: {} not found; skipped".format(FREIBURG))
         return
-    session, known = build(load_preset("known_poses"), carmen_records(FREIBURG), FREIBURG)
+    session, known = build(load_preset("known_poses"), carmen_scans(FREIBURG), FREIBURG)
     report("build_map_scans_per_s", known.scans_per_second,
            "build_map on freiburg-079-corrected.log.gz, known_poses: {} scans in {:.2f} s = {:,.0f} scans/s (gzip "
            "reading and parsing included), {:,} cells".format(known.scans_read, known.seconds, known.scans_per_second,
@@ -445,14 +453,14 @@ def bench_build() -> None:
     with tempfile.TemporaryDirectory() as folder:
         raw, truth = os.path.join(folder, "raw.log.gz"), os.path.join(folder, "truth.tum")
         corrupt_log(FREIBURG, raw, truth, MODERATE, seed=1)
-        session, slam = build(load_preset("default"), carmen_records(raw), raw)
+        session, slam = build(load_preset("default"), carmen_scans(raw), raw)
         result = evaluate(read_tum(truth), Trajectory.from_records(slam.trajectory))
-    stats = session.mapper.estimator.stats
+    loops = session.statistics()["slam"]["loops_closed"]
     report("slam_build_scans_per_s", slam.scans_per_second,
            "build_map, default (SLAM) on it with moderate drifting odometry: {:,.0f} scans/s ({:.1f} s), 1/{:.0f} of "
            "known_poses; ATE {:.3f} m, {} loop closures".format(
                slam.scans_per_second, slam.seconds, known.scans_per_second / slam.scans_per_second,
-               result.absolute.rmse, stats.loops_closed))
+               result.absolute.rmse, loops))
     RESULTS["slam_build_ratio"] = known.scans_per_second / slam.scans_per_second
 
 

@@ -12,39 +12,16 @@ import math
 import os
 import sys
 
-import yaml
 
 from ..carmen import NOT_CARMEN, LaserGeometry
 from ..errors import ConfigError, LogFormatError, WriteRefused
-from ..mapping import DEFAULT_PRESET, available_presets, load_preset
-from ..offline import build
-from .sources import count_scans, open_records
+from ..presets import DEFAULT_PRESET, available_presets, load_preset
+from ..offline import build, check_offline
+from ..reasons import Reason
+from ..sources import count_scans, open_records
+from .common import json_safe, parse_overrides
 from ..progress import Progress
 from ..validation import printable, shorten
-
-
-def parse_overrides(items):
-    """``key=value`` strings (YAML values) → dict."""
-    overrides = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ConfigError("--set expects key=value, got {!r}".format(item))
-        overrides[key.strip()] = yaml.safe_load(value)
-    return overrides
-
-
-def json_safe(value):
-    """``value`` with numpy scalars as Python numbers and NaN/inf as None (strict JSON)."""
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    if hasattr(value, "item") and not isinstance(value, (str, bytes)):   # numpy scalar
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def default_output(path: str) -> str:
@@ -97,16 +74,19 @@ def parser() -> argparse.ArgumentParser:
 
 def nothing_mapped(report, session, log, args) -> str:
     """Why a build produced no cell, from what reading found."""
-    stats = session.mapper.stats
+    skips = session.statistics()["scans_skipped"]
     parts = ["{} scans read".format(report.scans_read)]
     if getattr(log, "lines", None) is not None:
         parts[0] += " from {} lines".format(log.lines)
-    if stats.scans_skipped:
-        parts.append("scans skipped: " + ", ".join("{} {}".format(v, k) for k, v in sorted(stats.scans_skipped.items())))
-    if getattr(log, "no_pose", 0):
-        frames = sorted(getattr(log, "frames", ()))
+    if skips:
+        parts.append("scans skipped: " + ", ".join("{} {}".format(v, k) for k, v in sorted(skips.items())))
+    if skips.get(Reason.NO_POSE.value) and hasattr(log, "frames"):
+        frames = sorted(log.frames)
         parts.append("{} scans without a pose in the fixed frame {!r} (tf frames in the bag: {})".format(
-            log.no_pose, args.fixed_frame, shorten(", ".join(frames), 200) if frames else "none"))
+            skips[Reason.NO_POSE.value], args.fixed_frame, shorten(", ".join(frames), 200) if frames else "none"))
+        if session.settings.frontend.gating != "none":
+            parts.append("gating {!r} needs the robot's speeds from nav_msgs/Odometry".format(
+                session.settings.frontend.gating))
     if getattr(log, "invalid", None):
         parts.append("records skipped as invalid: " + ", ".join("{} {}".format(v, k) for k, v in log.invalid.items()))
         parts.append("first: " + str(log.first_invalid))
@@ -128,7 +108,8 @@ def main(argv=None) -> int:
         config = load_preset(args.preset, parse_overrides(args.set))
         if not os.path.isfile(args.input):
             raise LogFormatError("{}: no such file".format(args.input))
-        options = dict(keep_partial=args.keep_partial, deskew_window=config.deskew_window)
+        check_offline(config, args.pose != "none")
+        options = dict(keep_partial=args.keep_partial)
         if args.topic:
             options["topic"] = args.topic
         if args.odom_topic:
@@ -183,7 +164,8 @@ def main(argv=None) -> int:
         "input": args.input, "preset": config.preset, "scans_read": report.scans_read,
         "seconds": round(report.seconds, 3), "scans_per_second": round(report.scans_per_second, 1),
         "skipped_messages": dict(getattr(log, "skipped", {})), "stopped_by": getattr(log, "error", None),
-        "scans_without_pose": getattr(log, "no_pose", 0), "files": written, "map": session.statistics(),
+        "scans_without_pose": session.statistics()["scans_skipped"].get(Reason.NO_POSE.value, 0), "files": written,
+        "map": session.statistics(),
         "invalid_records": dict(getattr(log, "invalid", {})), "notes": list(session.save_notes),
     }
     if report.held_out is not None:
@@ -210,7 +192,7 @@ def main(argv=None) -> int:
         if report.held_out is not None:
             h = report.held_out
             print("held-out (odd) scans: {:,} points, {:.1%} inside a cell's {:g}-sigma ellipse, mean NDT score "
-                  "{:.3f}".format(h.points, h.inside_share, config.ellipse_sigma, h.mean_score))
+                  "{:.3f}".format(h.points, h.inside_share, config.cells.ellipse_sigma, h.mean_score))
         print("wrote " + ", ".join(written.values()))
     return 0
 

@@ -30,7 +30,7 @@ import sys
 from ..errors import LogFormatError, TrajectoryError
 from ..odometry_noise import ALIASES, MODELS, OdometryMotionModel, SYNTHETIC_TIME_STEP, corrupt_log, customised, \
     resolve_model
-from .build_map import json_safe
+from .common import json_safe
 
 
 def main(argv=None) -> int:

@@ -15,8 +15,8 @@ import sys
 from typing import Dict, List
 
 from ..errors import ConfigError, LogFormatError, MapFileError, TrajectoryError, WorldError
-from .build_map import json_safe
-from ..mapping import DEFAULT_PRESET, load_preset
+from .common import json_safe
+from ..presets import DEFAULT_PRESET, load_preset
 
 # (key, label, format) of the ground-truth table.
 TRUTH_ROWS = [
@@ -147,10 +147,10 @@ def main(argv=None) -> int:
             return 0
         if args.log:
             from ..offline import build
-            from .sources import open_records
+            from ..sources import open_records
 
             config = load_preset(args.preset)
-            records, _ = open_records(args.log, deskew_window=config.deskew_window)
+            records, _ = open_records(args.log)
             session, report = build(config, records, args.log, held_out=True)
             if not len(session.grid) or not report.held_out.points:
                 raise LogFormatError("{}: nothing to score: {} scans read, {} cells from the even ones, {} points "

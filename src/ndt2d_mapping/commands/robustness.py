@@ -193,7 +193,7 @@ def _save_small_png(figure, path: str) -> None:
     full-colour one is larger (maps are a few colours)."""
     import io
 
-    from ..mapfile import atomic_write
+    from ..safe_write import checked_write
 
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png")
@@ -205,7 +205,7 @@ def _save_small_png(figure, path: str) -> None:
         out = io.BytesIO()
         image.save(out, format="PNG", optimize=True)
         data = out.getvalue()
-    with atomic_write(path, "wb") as stream:
+    with checked_write(path, "wb") as stream:
         stream.write(data)
 
 
@@ -231,28 +231,29 @@ def git_commit() -> str:
 
 
 def write_json(path: str, meta, rows, cells, floor) -> None:
-    from ..mapfile import atomic_write
+    from ..safe_write import checked_write
 
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     clean = [{k: (round(v, 6) if isinstance(v, float) and math.isfinite(v) else v) for k, v in r.items()
               if not k.startswith("_")} for r in rows]
     document = {"meta": meta, "cells": [c.as_dict() for c in cells], "floors": floor, "rows": clean}
-    with atomic_write(path) as stream:
+    with checked_write(path) as stream:
         json.dump(rb.json_safe(document), stream, indent=1)
         stream.write("\n")
 
 
 CSV_COLUMNS = ("log", "model", "seed", "class", "target", "success", "ate", "ate_max", "relation_m", "relation_deg",
-               "relation_all_m", "relation_all_deg", "odometry_ate", "scans", "scans_per_second", "seconds", "loops",
+               "relation_all_m", "relation_all_deg", "odometry_ate", "odometry_relation_m", "odometry_relation_deg",
+               "scans", "scans_per_second", "seconds", "loops",
                "cells", "wall_time", "error")
 
 
 def write_csv(path: str, rows) -> None:
-    from ..mapfile import atomic_write
+    from ..safe_write import checked_write
 
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with atomic_write(path) as stream:
+    with checked_write(path) as stream:
         writer = csv.DictWriter(stream, CSV_COLUMNS, extrasaction="ignore")
         writer.writeheader()
         for row in rows:
@@ -263,7 +264,7 @@ def replace_section(path: str, begin: str, end: str, body: str, header: str = ""
     """Put ``body`` between the ``begin`` and ``end`` markers of ``path`` (appended with its
     markers when they are not there; a new file starts with ``header``); the rest of the
     file stays as it is (hand-written sections, the peers' table)."""
-    from ..mapfile import atomic_write
+    from ..safe_write import checked_write
 
     text = open(path).read() if os.path.exists(path) else header
     block = "{}\n{}\n{}".format(begin, body.rstrip("\n"), end)
@@ -273,7 +274,7 @@ def replace_section(path: str, begin: str, end: str, body: str, header: str = ""
     else:
         text = text.rstrip("\n") + ("\n\n" if text.strip() else "") + block + "\n"
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with atomic_write(path) as stream:
+    with checked_write(path) as stream:
         stream.write(text)
 
 

@@ -221,7 +221,7 @@ def run_logs(args, started: float) -> int:
 def _replace_section(path: str, begin: str, end: str, body: str) -> None:
     """Put ``body`` between the ``begin`` and ``end`` markers of ``path`` (appended, with
     its markers, if they are not there yet), leaving the rest of the file as it is."""
-    from ..mapfile import atomic_write
+    from ..safe_write import checked_write
 
     text = open(path).read() if os.path.exists(path) else "# Experiments, scored\n\n"
     block = "{}\n{}\n{}".format(begin, body.rstrip("\n"), end)
@@ -230,7 +230,7 @@ def _replace_section(path: str, begin: str, end: str, body: str) -> None:
         text = head + block + rest.split(end, 1)[1]
     else:
         text = text.rstrip("\n") + "\n\n" + block + "\n"
-    with atomic_write(path) as stream:
+    with checked_write(path) as stream:
         stream.write(text)
 
 

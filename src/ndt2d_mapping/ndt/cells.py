@@ -47,7 +47,6 @@ the curve more closely than one Gaussian can.
 from __future__ import annotations
 
 import math
-import numbers
 from collections import deque
 from dataclasses import dataclass
 from typing import Dict, List, Optional, Tuple
@@ -55,6 +54,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from ..errors import ConfigError
+from ..settings import check, knob
 
 
 CELL_UPDATES = ("exact", "thesis", "window")
@@ -66,50 +66,42 @@ MAX_CELL_INDEX = 1 << 20
 
 @dataclass(frozen=True)
 class NDTConfig:
-    """How cells are built; see the module docstring for the variants."""
+    """How cells are built (preset section ``cells``); see the module docstring for the
+    variants."""
 
-    cell_size: float = 0.5          # m, side of the square cells
-    line_fit: str = "pca"
-    cell_update: str = "exact"
-    window_size: int = 5            # fits averaged by cell_update: window
-    min_points: int = 5             # points a cell needs before it is parametrised
-    min_stddev: float = 0.01        # m, covariance floor on every σ
-    max_extent: float = 2000.0      # m; points with |x| or |y| beyond it are refused
-    split_mixed_cells: bool = False # exact only: a cell on separate objects or a corner is drawn as its quarters
+    cell_size: float = knob(0.5, "side of the square cells (thesis: 0.5)", "m", gt=0)
+    line_fit: str = knob("pca", "how a cell's direction is found: the major eigenvector of the covariance, the "
+                         "regression line y = a x + b (eq. 3.5), or the line through the points of smallest and "
+                         "largest x (needs cell_update thesis or window)", choices=LINE_FITS)
+    cell_update: str = knob("exact", "what a cell keeps: the running sums of every point (exact mean and "
+                            "covariance) | the thesis's fit of the points since the last fit, sigma averaged with "
+                            "the previous one | the mean of the last window_size fits", choices=CELL_UPDATES)
+    window_size: int = knob(5, "fits averaged by cell_update window (thesis: 5)", ge=1)
+    min_points: int = knob(5, "points a cell needs before it is parametrised and drawn (thesis: 2, then 10)", ge=2)
+    min_stddev: float = knob(0.01, "covariance floor: every standard deviation used for drawing and matching is "
+                             "at least this (the laser's range noise), so collinear points stay drawable", "m", gt=0)
+    max_extent: float = knob(2000.0, "points with |x| or |y| beyond this are refused, so garbage cannot exhaust "
+                             "memory", "m", gt=0)
+    split_mixed_cells: bool = knob(True, "a cell whose points lie on separate objects (two chair legs) or on a "
+                                   "corner is drawn as its four quarters (needs cell_update exact)")
+    ellipse_sigma: float = knob(3.0, "ellipses are drawn with semi-axes k sigma (thesis: 3)", gt=0, le=10)
+
+    def check(self) -> None:
+        if self.cell_update == "exact" and self.line_fit == "extreme_points":
+            raise ConfigError("parameter '@line_fit: extreme_points' needs the cell's points, which "
+                              "'cell_update: exact' does not keep; use thesis or window, or line_fit pca")
+        if self.split_mixed_cells and self.cell_update != "exact":
+            raise ConfigError("parameter '@split_mixed_cells: true' needs the running sums of 'cell_update: exact' "
+                              "(got cell_update {!r}); set split_mixed_cells false".format(self.cell_update))
+        if self.min_stddev > self.cell_size:
+            raise ConfigError("parameter '@min_stddev' ({} m) must not exceed '@cell_size' ({} m)".format(
+                self.min_stddev, self.cell_size))
+        if self.max_extent / self.cell_size >= MAX_CELL_INDEX:
+            raise ConfigError("parameter '@max_extent' is too large for cell_size {}".format(self.cell_size))
 
     def validate(self) -> "NDTConfig":
-        for name in ("cell_size", "min_stddev", "max_extent"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                raise ConfigError("parameter {!r} must be a number, got {!r}".format(name, value))
-        if not (self.cell_size > 0 and math.isfinite(self.cell_size)):
-            raise ConfigError("parameter 'cell_size' must be a positive number of metres, got {!r}".format(self.cell_size))
-        if self.line_fit not in LINE_FITS:
-            raise ConfigError("parameter 'line_fit' must be one of {}, got {!r}".format(", ".join(LINE_FITS), self.line_fit))
-        if self.cell_update not in CELL_UPDATES:
-            raise ConfigError("parameter 'cell_update' must be one of {}, got {!r}".format(
-                ", ".join(CELL_UPDATES), self.cell_update))
-        if self.cell_update == "exact" and self.line_fit == "extreme_points":
-            raise ConfigError("parameter 'line_fit: extreme_points' needs the cell's points, which "
-                              "'cell_update: exact' does not keep; use thesis or window, or line_fit pca")
-        if isinstance(self.min_points, bool) or not isinstance(self.min_points, int) or self.min_points < 2:
-            raise ConfigError("parameter 'min_points' must be an integer >= 2 (a line needs two points), "
-                              "got {!r}".format(self.min_points))
-        if isinstance(self.window_size, bool) or not isinstance(self.window_size, int) or self.window_size < 1:
-            raise ConfigError("parameter 'window_size' must be an integer >= 1, got {!r}".format(self.window_size))
-        if not (self.min_stddev > 0 and math.isfinite(self.min_stddev)):
-            raise ConfigError("parameter 'min_stddev' must be > 0 m (the floor keeps every cell's covariance "
-                              "invertible, e.g. for collinear points), got {!r}".format(self.min_stddev))
-        if not isinstance(self.split_mixed_cells, bool):
-            raise ConfigError("parameter 'split_mixed_cells' must be true or false, got {!r}".format(self.split_mixed_cells))
-        if self.split_mixed_cells and self.cell_update != "exact":
-            raise ConfigError("parameter 'split_mixed_cells: true' needs the running sums of 'cell_update: exact' "
-                              "(got cell_update {!r}); set split_mixed_cells false".format(self.cell_update))
-        if not (self.max_extent > 0):
-            raise ConfigError("parameter 'max_extent' must be positive, got {!r}".format(self.max_extent))
-        if self.max_extent / self.cell_size >= MAX_CELL_INDEX:
-            raise ConfigError("parameter 'max_extent' is too large for cell_size {}".format(self.cell_size))
-        return self
+        """Check every parameter (see :func:`ndt2d_mapping.settings.check`)."""
+        return check(self, "cells.")
 
 
 # ---------------------------------------------------------------------- 2×2 maths

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 from typing import Dict, Iterator, Optional, Tuple
 
 import genpy
-import numpy as np
 import rosbag
 import rospy
 from rospy.numpy_msg import numpy_msg
@@ -32,10 +31,11 @@ from tf2_msgs.msg import TFMessage
 from ..carmen import (CarmenLog, CarmenOdom, CarmenScan, LaserGeometry, laser_offset_from_params, laser_pose,
                       read_carmen, timestamps_usable)
 from ..errors import ConfigError, InputRejected, LogFormatError
-from ..mapfile import atomic_path
+from ..reasons import Reason
+from ..safe_write import checked_path
 from .. import laser_poses
 from ..poses import PoseHistory, PoseOutOfRange
-from ..scan import validate_scan
+from ..se2 import quaternion_tilt
 from ..validation import MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES, MAX_POSE_SAMPLES, ROS_TIME_MAX, shorten
 from . import conversions
 
@@ -52,7 +52,6 @@ _CLASSES = {LASER_TYPE: numpy_msg(LaserScan), ODOM_TYPE: OdometryMsg, TF_TYPE: T
 @dataclass
 class BagLog:
     skipped: Dict[str, int] = field(default_factory=dict)   # by message type (topics not used)
-    no_pose: int = 0
     messages: int = 0
     error: Optional[str] = None
     invalid: Dict[str, int] = field(default_factory=dict)   # scans / transforms / odometry skipped, by reason
@@ -177,12 +176,13 @@ def _messages(bag: rosbag.Bag, path: str, topics, keep_partial: bool, log: BagLo
 
 def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str] = None,
                 fixed_frame: str = "odom", keep_partial: bool = False,
-                log: Optional[BagLog] = None, deskew_window: float = 0.0) -> Iterator[Tuple[object, np.ndarray]]:
-    """(ScanData, laser poses per beam) of every scan on ``topic`` (default: the bag's
-    only or first LaserScan topic).  Poses: from /tf and /tf_static (``fixed_frame`` →
-    the scan's frame) when the bag has them, else from ``odom_topic`` (default: the
-    first Odometry topic) plus the laser's mounting from /tf_static if present; a sweep's
-    motion smoothed over ``deskew_window`` s (:mod:`~ndt2d_mapping.laser_poses`)."""
+                log: Optional[BagLog] = None) -> Iterator[Tuple[object, laser_poses.PoseSource]]:
+    """(ScanData, pose source) of every scan on ``topic`` (default: the bag's only or first
+    LaserScan topic), for :meth:`ndt2d_mapping.session.Session.process`.  Poses: from /tf
+    and /tf_static (``fixed_frame`` → the scan's frame, with the tilt) when the bag has
+    them, else from ``odom_topic`` (default: the first Odometry topic) plus the laser's
+    mounting from /tf_static if present; the robot's motion (gating) and the latest
+    odometry (pose_source odom) from the Odometry messages."""
     import tf2_py
 
     log = log if log is not None else BagLog()
@@ -228,7 +228,7 @@ def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str
         for number, (name, msg, _) in enumerate(_messages(bag, path, pose_topics, keep_partial, log)
                                                 if pose_topics else (), 1):
             if samples >= MAX_POSE_SAMPLES:
-                log.reject(InputRejected("too_many_poses", "more than {:,} transforms and odometry messages: the "
+                log.reject(InputRejected(Reason.TOO_MANY_POSES, "more than {:,} transforms and odometry messages: the "
                                          "rest are not used".format(MAX_POSE_SAMPLES)), "{}: {}".format(path, name))
                 continue
             if name == odom_topic:
@@ -257,30 +257,29 @@ def bag_records(path: str, topic: Optional[str] = None, odom_topic: Optional[str
                     else:
                         buffer.set_transform(transform, "bag")
                         have_tf = True
-        # Pass 2: the scans.
-        offsets: Dict[Tuple[str, str], Tuple[float, float, float]] = {}
+        if not have_tf and not len(history):
+            raise LogFormatError("{}: no /tf and no nav_msgs/Odometry: the scans have no poses".format(path))
+        # Pass 2: the scans, each with where its poses come from.  (The front end checks a
+        # scan before it asks for poses, so no time beyond 32 bits reaches tf2, which
+        # aborts on one.)
+        odometry = history if len(history) else None
+        lookups = laser_poses.LookupSource(_core_lookup(buffer), fixed_frame, base_frame, odometry) if have_tf \
+            else None
+        sources: Dict[str, laser_poses.PoseSource] = {}
         for number, (_, msg, _) in enumerate(_messages(bag, path, [topic], keep_partial, log), 1):
-            try:   # checked before any time reaches tf2 (which aborts on a time beyond 32 bits)
+            try:
                 scan = conversions.scan_from_msg(msg)
-                validate_scan(scan)
             except InputRejected as rejected:
                 log.reject(rejected, "{}: {} message {}".format(path, topic, number))
                 continue
-            try:
-                if have_tf:
-                    poses = laser_poses.from_lookups(scan, _core_lookup(buffer), fixed_frame, deskew_window)[0]
-                elif len(history):
-                    key = (base_frame, scan.frame_id)
-                    if key not in offsets:
-                        offsets[key] = _static_offset(buffer, base_frame, scan.frame_id)
-                    poses = laser_poses.from_odometry(scan, history, offsets[key], tolerance=0.05,
-                                                      window=deskew_window)
-                else:
-                    raise LogFormatError("{}: no /tf and no nav_msgs/Odometry: the scans have no poses".format(path))
-            except (PoseOutOfRange, tf2_py.TransformException):
-                log.no_pose += 1
+            if lookups is not None:
+                yield scan, lookups
                 continue
-            yield scan, poses
+            source = sources.get(scan.frame_id)
+            if source is None:
+                source = sources[scan.frame_id] = laser_poses.HistorySource(
+                    history, _static_offset(buffer, base_frame, scan.frame_id), tolerance=0.05)
+            yield scan, source
 
 
 def _static_offset(buffer, base: str, laser: str) -> Tuple[float, float, float]:
@@ -304,7 +303,8 @@ def _core_lookup(buffer) -> laser_poses.Lookup:
             tr = buffer.lookup_transform_core(fixed, frame, conversions.ros_time(t)).transform
         except tf2_py.TransformException as error:
             raise PoseOutOfRange(str(error)) from None
-        return tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(tr.rotation), 0.0
+        q = tr.rotation
+        return tr.translation.x, tr.translation.y, conversions.quaternion_to_yaw(q), quaternion_tilt(q.x, q.y, q.z, q.w)
 
     return lookup
 
@@ -365,7 +365,7 @@ def carmen_to_bag(log_path: str, bag_path: str, pose: str = "corrected", geometr
                 return "it is not a rosbag; give another path, remove it or force"
         return None
 
-    with atomic_path(bag_path, check=check, refuse=refuse, force=force) as temporary:
+    with checked_path(bag_path, check=check, refuse=refuse, force=force) as temporary:
         with rosbag.Bag(temporary, "w") as bag:
             static_written = False
             for record in read_carmen(log_path, geometry, keep_partial, log):

@@ -18,8 +18,8 @@ from sensor_msgs.msg import JointState, LaserScan
 
 from ..errors import InputRejected
 from ..scan import ScanData
-from ..validation import (BAD_POSE, MAX_BEAMS, TOO_MANY_BEAMS, check_frame_id, is_finite, ros_time_parts,
-                          yaw_of_quaternion)
+from ..reasons import Reason
+from ..validation import MAX_BEAMS, check_frame_id, is_finite, ros_time_parts, yaw_of_quaternion
 
 
 def yaw_to_quaternion(yaw: float) -> Quaternion:
@@ -115,7 +115,7 @@ def scan_from_msg(msg: LaserScan) -> ScanData:
     frame id are checked here (before the ranges are copied; the frame id without tf1's
     leading '/'), the header's numbers by :func:`ndt2d_mapping.scan.validate_scan`."""
     if len(msg.ranges) > MAX_BEAMS:
-        raise InputRejected(TOO_MANY_BEAMS, "{} beams (at most {})".format(len(msg.ranges), MAX_BEAMS))
+        raise InputRejected(Reason.TOO_MANY_BEAMS, "{} beams (at most {})".format(len(msg.ranges), MAX_BEAMS))
     frame_id = check_frame_id(msg.header.frame_id, "header.frame_id")
     return ScanData(
         stamp=msg.header.stamp.to_sec(),
@@ -141,7 +141,7 @@ def odometry_from_msg(msg: OdometryMsg) -> Tuple[float, Tuple[float, float, floa
     pose = (p.position.x, p.position.y, yaw)
     twist = (msg.twist.twist.linear.x, msg.twist.twist.angular.z)
     if not is_finite(*pose, *twist):
-        raise InputRejected(BAD_POSE, "odometry pose {} or twist {} is not finite".format(pose, twist))
+        raise InputRejected(Reason.BAD_POSE, "odometry pose {} or twist {} is not finite".format(pose, twist))
     return msg.header.stamp.to_sec(), pose, twist
 
 
@@ -153,10 +153,10 @@ def checked_transform(msg) -> TransformStamped:
     parent = check_frame_id(msg.header.frame_id, "transform header.frame_id")
     child = check_frame_id(msg.child_frame_id, "transform child_frame_id")
     if parent == child:
-        raise InputRejected("bad_frame_id", "transform from {!r} to itself".format(parent))
+        raise InputRejected(Reason.BAD_FRAME_ID, "transform from {!r} to itself".format(parent))
     t, r = msg.transform.translation, msg.transform.rotation
     if not is_finite(t.x, t.y, t.z):
-        raise InputRejected(BAD_POSE, "transform {} -> {}: translation not finite".format(parent, child))
+        raise InputRejected(Reason.BAD_POSE, "transform {} -> {}: translation not finite".format(parent, child))
     yaw_of_quaternion(r.x, r.y, r.z, r.w, "transform {} -> {}: rotation".format(parent, child))
     out = TransformStamped()
     out.header.stamp = rospy.Time(msg.header.stamp.secs, msg.header.stamp.nsecs)
@@ -200,14 +200,14 @@ def pose_from_pose_with_covariance(msg) -> Tuple[np.ndarray, np.ndarray]:
     pose = np.array([p.position.x, p.position.y, yaw], dtype=float)
     covariance = np.asarray(msg.pose.covariance, dtype=float)
     if not is_finite(*pose) or len(covariance) != 36 or not np.isfinite(covariance).all():
-        raise InputRejected(BAD_POSE, "initial pose or covariance not finite")
+        raise InputRejected(Reason.BAD_POSE, "initial pose or covariance not finite")
     covariance = covariance.reshape(6, 6)[np.ix_([0, 1, 5], [0, 1, 5])]
     return pose, covariance
 
 
 def ellipse_markers(cells, k: float, frame_id: str, stamp_time, ids, stale=(), delete_all: bool = False):
     """visualization_msgs/MarkerArray: a flat cylinder per row of ``cells`` (its k·σ
-    ellipse, marker ``ids[i]``: see :meth:`~ndt2d_mapping.pipeline.ScanPipeline.marker_ids`); first a DELETEALL when
+    ellipse, marker ``ids[i]``: see :class:`~ndt2d_mapping.nodes.markers.MarkerBook`); first a DELETEALL when
     the map was rebuilt (the slots changed), and a DELETE for each id in ``stale``."""
     from visualization_msgs.msg import Marker, MarkerArray
 

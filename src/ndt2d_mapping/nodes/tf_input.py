@@ -18,7 +18,8 @@ import rospy
 from tf2_msgs.msg import TFMessage
 
 from ..errors import InputRejected
-from ..validation import BAD_FRAME_ID, BAD_TIME, MAX_TF_AHEAD, MAX_TF_FRAMES
+from ..reasons import Reason
+from ..validation import MAX_TF_AHEAD, MAX_TF_FRAMES
 from . import conversions
 
 
@@ -59,12 +60,12 @@ class CheckedTransformListener:
             try:
                 transform = conversions.checked_transform(item)
                 if not static and now > 0 and transform.header.stamp.to_sec() > now + self.max_ahead:
-                    raise InputRejected(BAD_TIME, "a transform {} -> {} stamped {:.0f} s ahead of the clock".format(
+                    raise InputRejected(Reason.BAD_TIME, "a transform {} -> {} stamped {:.0f} s ahead of the clock".format(
                         transform.header.frame_id, transform.child_frame_id, transform.header.stamp.to_sec() - now))
                 new = {transform.header.frame_id, transform.child_frame_id} - self.frames
                 if new:
                     if len(self.frames) + len(new) > self.max_frames:
-                        raise InputRejected(BAD_FRAME_ID, "more than {} tf frames".format(self.max_frames))
+                        raise InputRejected(Reason.BAD_FRAME_ID, "more than {} tf frames".format(self.max_frames))
                     self.frames |= new
             except InputRejected as rejected:
                 with self._lock:

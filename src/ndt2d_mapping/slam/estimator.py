@@ -14,116 +14,23 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
 from .. import se2
-from ..errors import ConfigError
-from .keyframes import Keyframe, KeyframeStore
+from .keyframes import Keyframe, KeyframeConfig, KeyframeStore
 from .loop_closure import LoopCandidate, LoopCloser, LoopConfig
 from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match, unskew, voxel_filter, voxel_indices
+from .motion import MotionConfig, predict
 from .pose_graph import LOOP, ODOMETRY, PoseGraph, covariance_to_local
 
 # How a scan's pose was found.
 MATCHED = "matched"
 PREDICTED = "predicted"             # moved too little since the last match: odometry carries it
-UNMATCHED = "unmatched"             # scan matching is off (odometry only)
 FIRST = "first"
 FAILED = "match_failed"             # the prediction is kept
-
-
-@dataclass(frozen=True)
-class SlamConfig:
-    """The SLAM parameters (the preset keys of the same names; units m, rad, s)."""
-
-    scan_matching: bool = True
-    loop_closure: bool = True
-    keyframe_distance: float = 0.5
-    keyframe_angle: float = 0.35
-    keyframe_resolution: float = 0.05
-    keyframe_max_points: int = 1000
-    # σ added to the edge between consecutive keyframes (m, rad); loop edges get the
-    # matcher's larger floor (see _add_keyframe)
-    keyframe_edge_stddev_xy: float = 0.003
-    keyframe_edge_stddev_yaw: float = 0.001
-    local_map_keyframes: int = 15
-    local_map_radius: float = 50.0                # m: local-map and scan points farther away are not matched
-    match_min_distance: float = 0.1               # scans after less motion than this (by odometry) ...
-    match_min_angle: float = math.radians(2.0)    # ... and less turn than this are not matched
-    match_resolution: float = 0.1
-    match_max_points: int = 400
-    match_cell_sizes: Tuple[float, ...] = (1.0, 0.5)
-    match_min_overlap: float = 0.35
-    degeneracy_ratio: float = 0.04
-    prediction_stddev_xy: float = 0.03
-    prediction_stddev_yaw: float = math.radians(1.0)
-    odometry_error_distance: float = 0.1          # σ_xy grows by this × distance moved
-    odometry_error_rotation: float = 0.1          # σ_yaw grows by this × rotation
-    odometry_error_yaw_per_metre: float = math.radians(2.0)   # σ_yaw grows by this × distance
-    no_odometry_stddev_xy: float = 0.3            # without odometry: constant velocity ± this
-    no_odometry_stddev_yaw: float = math.radians(10.0)
-    loop_min_travel: float = 10.0
-    loop_search_radius: float = 1.5
-    loop_drift_rate: float = 0.05
-    loop_max_search_radius: float = 8.0
-    loop_search_yaw: float = math.radians(25.0)
-    loop_search_interval: int = 3
-    loop_submap_keyframes: int = 10
-    loop_query_keyframes: int = 5
-    loop_min_overlap: float = 0.55
-    loop_max_ambiguity: float = 0.9
-    loop_kernel: str = "cauchy"
-    skew_correction: bool = False                 # keyframes: estimate the de-skewing's yaw-rate error
-
-    def matcher(self) -> MatcherConfig:
-        return replace(MatcherConfig(), cell_sizes=tuple(float(s) for s in self.match_cell_sizes),
-                       min_overlap=self.match_min_overlap, degeneracy_ratio=self.degeneracy_ratio).validate()
-
-    def loops(self) -> LoopConfig:
-        return LoopConfig(enabled=self.loop_closure, min_travel=self.loop_min_travel,
-                          search_radius=self.loop_search_radius, drift_rate=self.loop_drift_rate,
-                          max_search_radius=self.loop_max_search_radius, search_yaw=self.loop_search_yaw,
-                          search_interval=self.loop_search_interval, submap_keyframes=self.loop_submap_keyframes,
-                          query_keyframes=self.loop_query_keyframes, min_overlap=self.loop_min_overlap,
-                          max_ambiguity=self.loop_max_ambiguity)
-
-    def validate(self) -> "SlamConfig":
-        for name in ("degeneracy_ratio",):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1:
-                raise ConfigError("parameter {!r} must lie in [0, 1), got {!r}".format(name, value))
-        positive = ("keyframe_distance", "keyframe_angle", "keyframe_resolution", "match_resolution",
-                    "local_map_radius",
-                    "match_min_distance", "match_min_angle",
-                    "prediction_stddev_xy", "prediction_stddev_yaw", "no_odometry_stddev_xy", "no_odometry_stddev_yaw",
-                    "loop_search_radius", "loop_max_search_radius", "loop_search_yaw")
-        for name in positive:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 or not math.isfinite(value):
-                raise ConfigError("parameter {!r} must be a positive number, got {!r}".format(name, value))
-        for name in ("odometry_error_distance", "odometry_error_rotation", "odometry_error_yaw_per_metre",
-                     "loop_min_travel", "loop_drift_rate", "keyframe_edge_stddev_xy", "keyframe_edge_stddev_yaw"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0 or not math.isfinite(value):
-                raise ConfigError("parameter {!r} must be a number >= 0, got {!r}".format(name, value))
-        for name, low in (("keyframe_max_points", 10), ("local_map_keyframes", 1), ("match_max_points", 20),
-                          ("loop_search_interval", 1), ("loop_submap_keyframes", 1), ("loop_query_keyframes", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ConfigError("parameter {!r} must be an integer >= {}, got {!r}".format(name, low, value))
-        for name in ("scan_matching", "loop_closure", "skew_correction"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError("parameter {!r} must be true or false, got {!r}".format(name, getattr(self, name)))
-        for name in ("match_min_overlap", "loop_min_overlap", "loop_max_ambiguity"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
-                raise ConfigError("parameter {!r} must lie in [0, 1], got {!r}".format(name, value))
-        if self.loop_kernel not in ("cauchy", "huber", "none"):
-            raise ConfigError("parameter 'loop_kernel' must be cauchy, huber or none, got {!r}".format(self.loop_kernel))
-        self.matcher()
-        return self
 
 
 @dataclass
@@ -131,7 +38,7 @@ class ScanEstimate:
     """What the estimator made of one scan."""
 
     pose: np.ndarray                 # (3,) laser pose in the map frame at the scan's stamp
-    status: str                      # MATCHED, PREDICTED, UNMATCHED, FIRST or FAILED
+    status: str                      # MATCHED, PREDICTED, FIRST or FAILED
     match: Optional[MatchResult] = None
     keyframe: bool = False
     loops_closed: int = 0
@@ -166,15 +73,20 @@ class SlamStatistics:
 
 
 class SlamEstimator:
-    """Scan matching + keyframes + pose graph with loop closure (see the module docstring)."""
+    """Scan matching + keyframes + pose graph with loop closure (see the module docstring).
 
-    def __init__(self, config: SlamConfig = SlamConfig()):
-        self.config = config.validate()
-        self.matcher = config.matcher()
-        self.keyframes = KeyframeStore(config.keyframe_resolution, config.keyframe_max_points)
-        self.graph = PoseGraph(kernel=config.loop_kernel)
-        self.loops = LoopCloser(config.loops(), self.matcher)
-        self.loops.matcher_resolution = config.match_resolution
+    ``settings``: the sections ``matcher``, ``keyframes``, ``loop_closure`` and ``motion``
+    of :class:`~ndt2d_mapping.presets.Settings` (any object with those attributes)."""
+
+    def __init__(self, settings):
+        self.matcher: MatcherConfig = settings.matcher.validate()
+        self.keyframe_config: KeyframeConfig = settings.keyframes.validate()
+        self.loop_config: LoopConfig = settings.loop_closure.validate()
+        self.motion: MotionConfig = settings.motion.validate()
+        self.settings = settings
+        self.keyframes = KeyframeStore(self.keyframe_config.resolution, self.keyframe_config.max_points)
+        self.graph = PoseGraph(kernel=self.loop_config.kernel)
+        self.loops = LoopCloser(self.loop_config, self.matcher)
         self.stats = SlamStatistics()
         self.local_map: Optional[LocalMap] = None
         self.version = 0                         # changes whenever keyframe poses change
@@ -225,12 +137,12 @@ class SlamEstimator:
         has the yaw-rate error of its de-skewing estimated and removed (``skew_correction``)
         before its points join the map."""
         started = time.perf_counter()
-        cfg = self.config
+        kf = self.keyframe_config
         odom = None if odom_pose is None else np.asarray(odom_pose, dtype=float)
         points = np.asarray(points, dtype=float).reshape(-1, 2)
         if times is not None:
             times = np.asarray(times, dtype=float).reshape(-1)
-            if len(times) != len(points) or not cfg.skew_correction or not np.isfinite(times).all():
+            if len(times) != len(points) or not self.matcher.skew_correction or not np.isfinite(times).all():
                 times = None
         self.stats.scans += 1
         if not len(self.keyframes):
@@ -244,16 +156,16 @@ class SlamEstimator:
             prediction, prior = self._predict(stamp, odom)
             anchor_pose = self.graph.poses[len(self.keyframes) - 1]
             # A scan that will be a keyframe is always matched: its points become the map.
-            keyframe_due = se2.distance(anchor_pose, prediction) >= 0.8 * cfg.keyframe_distance or \
-                se2.angle_difference(anchor_pose, prediction) >= 0.8 * cfg.keyframe_angle
+            keyframe_due = se2.distance(anchor_pose, prediction) >= 0.8 * kf.distance or \
+                se2.angle_difference(anchor_pose, prediction) >= 0.8 * kf.angle
             estimate = self._estimate(points, odom, prediction, prior, always=keyframe_due,
                                       times=times if keyframe_due else None)
             if stamp > self._last_stamp:      # for the constant-velocity prediction (no odometry)
                 self._velocity = (se2.between(self._last_pose, estimate.pose), stamp - self._last_stamp)
             anchor = len(self.keyframes) - 1
             anchor_pose = self.graph.poses[anchor]
-            if se2.distance(anchor_pose, estimate.pose) >= cfg.keyframe_distance or \
-                    se2.angle_difference(anchor_pose, estimate.pose) >= cfg.keyframe_angle:
+            if se2.distance(anchor_pose, estimate.pose) >= kf.distance or \
+                    se2.angle_difference(anchor_pose, estimate.pose) >= kf.angle:
                 if estimate.match is not None and estimate.status == MATCHED and estimate.match.skew:
                     points = unskew(points, times, estimate.match.skew)
                     self.stats.skew_corrected += 1
@@ -267,33 +179,19 @@ class SlamEstimator:
         return estimate
 
     def _predict(self, stamp: float, odom: Optional[np.ndarray]) -> Tuple[np.ndarray, Prior]:
-        cfg = self.config
-        if odom is not None and self._last_odom is not None:
-            delta = se2.between(self._last_odom, odom)
-            distance, turn = math.hypot(delta[0], delta[1]), abs(delta[2])
-            sxy = cfg.prediction_stddev_xy + cfg.odometry_error_distance * distance
-            syaw = cfg.prediction_stddev_yaw + cfg.odometry_error_rotation * turn + \
-                cfg.odometry_error_yaw_per_metre * distance
-        else:
-            delta = np.zeros(3)
-            if self._velocity is not None and self._last_stamp is not None:
-                motion, dt = self._velocity
-                delta = motion * ((stamp - self._last_stamp) / dt) if dt > 0 else motion
-            sxy, syaw = cfg.no_odometry_stddev_xy, cfg.no_odometry_stddev_yaw
-        prediction = se2.compose(self._last_pose, delta)
+        elapsed = stamp - self._last_stamp if self._last_stamp is not None else 0.0
+        prediction, sxy, syaw = predict(self.motion, self._last_pose, self._last_odom, odom, self._velocity, elapsed)
         return prediction, Prior.diagonal(prediction, sxy, syaw)
 
     def _estimate(self, points: np.ndarray, odom, prediction: np.ndarray, prior: Prior,
                   always: bool = False, times: Optional[np.ndarray] = None) -> ScanEstimate:
-        cfg = self.config
-        if not cfg.scan_matching:
-            return ScanEstimate(prediction, UNMATCHED)
+        cfg = self.matcher
         if odom is not None and self._matched_odom is not None and self._last_status != FAILED and not always:
             # Moved less than match_min_distance / match_min_angle since the last matched
             # scan (by odometry): the odometry carries the pose from there (as
             # slam_toolbox and gmapping process only scans after some travel).
             delta = se2.between(self._matched_odom, odom)
-            if math.hypot(delta[0], delta[1]) < cfg.match_min_distance and abs(delta[2]) < cfg.match_min_angle:
+            if math.hypot(delta[0], delta[1]) < cfg.min_distance and abs(delta[2]) < cfg.min_angle:
                 self.stats.predicted += 1
                 return ScanEstimate(prediction, PREDICTED)
         started = time.perf_counter()
@@ -336,14 +234,13 @@ class SlamEstimator:
 
     def _query_index(self, points: np.ndarray) -> np.ndarray:
         """Indices of :meth:`_query`'s points in ``points``."""
-        cfg = self.config
-        near = np.flatnonzero(np.hypot(points[:, 0], points[:, 1]) <= cfg.local_map_radius)
-        return near[voxel_indices(points[near], cfg.match_resolution, cfg.match_max_points)]
+        near = np.flatnonzero(np.hypot(points[:, 0], points[:, 1]) <= self.keyframe_config.local_map_radius)
+        return near[voxel_indices(points[near], self.matcher.query_resolution, self.matcher.query_max_points)]
 
     # ------------------------------------------------------------------ keyframes and loops
     def _add_keyframe(self, stamp: float, points: np.ndarray, odom, pose: np.ndarray, prior: Optional[Prior],
                       estimate: ScanEstimate) -> None:
-        cfg = self.config
+        kf = self.keyframe_config
         previous = len(self.keyframes) - 1
         travel = 0.0
         if previous >= 0:
@@ -358,7 +255,7 @@ class SlamEstimator:
                 # cancels in their relative pose; with the full floor the chain of keyframes
                 # is several times softer than it is (measured on replayed demos: 3 mm per
                 # edge), and every loop closure's own error bends it.
-                sxy, syaw = cfg.keyframe_edge_stddev_xy, cfg.keyframe_edge_stddev_yaw
+                sxy, syaw = kf.edge_stddev_xy, kf.edge_stddev_yaw
                 covariance = estimate.match.model_covariance + np.diag([sxy * sxy, sxy * sxy, syaw * syaw])
             else:
                 covariance = prior.covariance
@@ -369,7 +266,7 @@ class SlamEstimator:
         self.stats.optimisation_time += time.perf_counter() - started
         self.stats.keyframes = len(self.keyframes)
         estimate.keyframe = True
-        if cfg.loop_closure and self.loops.due(key):
+        if self.loop_config.enabled and self.loops.due(key):
             estimate.loops_closed = self._close_loops(key)
         self.version += 1
         estimate.pose = self.graph.poses[key].copy()
@@ -379,7 +276,7 @@ class SlamEstimator:
         started = time.perf_counter()
         loops = self.loops
         loops.last_search = j
-        candidates = loops.candidates(self.graph.poses, self.keyframes.travel, j, self.config.local_map_keyframes)
+        candidates = loops.candidates(self.graph.poses, self.keyframes.travel, j, self.keyframe_config.local_map_keyframes)
         closed = 0
         if candidates:
             self.stats.loop_searches += 1
@@ -407,7 +304,7 @@ class SlamEstimator:
         """The local map: the last ``local_map_keyframes`` keyframes of the current segment
         (since the map was started or continued), filled up, while the segment is shorter,
         with the older keyframes nearest to ``around`` (default: the latest keyframe)."""
-        count, wanted = len(self.keyframes), self.config.local_map_keyframes
+        count, wanted = len(self.keyframes), self.keyframe_config.local_map_keyframes
         window = list(range(max(self._segment_start, count - wanted), count))
         if len(window) < wanted and self._segment_start > 0:
             centre = self.graph.poses[count - 1] if around is None else around
@@ -416,8 +313,8 @@ class SlamEstimator:
             window = sorted(nearest.tolist()) + window
         points = self.keyframes.points_in_map(self.graph.poses, window)
         centre = self.graph.poses[count - 1] if around is None else around
-        points = points[np.hypot(points[:, 0] - centre[0], points[:, 1] - centre[1]) <= self.config.local_map_radius]
-        self.local_map = LocalMap(voxel_filter(points, self.config.match_resolution), self.matcher)
+        points = points[np.hypot(points[:, 0] - centre[0], points[:, 1] - centre[1]) <= self.keyframe_config.local_map_radius]
+        self.local_map = LocalMap(voxel_filter(points, self.matcher.query_resolution), self.matcher)
 
     # ------------------------------------------------------------------ saving and continuing
     def state(self) -> Dict[str, object]:
@@ -440,9 +337,9 @@ class SlamEstimator:
         }
 
     @classmethod
-    def from_state(cls, config: SlamConfig, state: Dict[str, object]) -> "SlamEstimator":
+    def from_state(cls, settings, state: Dict[str, object]) -> "SlamEstimator":
         """An estimator holding a saved map; the next scan continues it (see :meth:`_continue`)."""
-        estimator = cls(config)
+        estimator = cls(settings)
         poses = np.asarray(state["poses"], dtype=float).reshape(-1, 3)
         counts = np.asarray(state["point_counts"], dtype=np.int64)
         points = np.asarray(state["points"], dtype=np.float32).reshape(-1, 2)

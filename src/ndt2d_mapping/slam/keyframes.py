@@ -13,9 +13,31 @@ from typing import List, Optional, Sequence
 import numpy as np
 
 from .. import se2
+from ..settings import check, knob
 from .matcher import voxel_filter
 
 KEYFRAME_HEADER_BYTES = 56   # stamp, pose (3), odometry pose (3) as float64
+
+
+@dataclass(frozen=True)
+class KeyframeConfig:
+    """Keyframes and the local map made of them (preset section ``keyframes``)."""
+
+    distance: float = knob(0.5, "a new keyframe after this much travel since the last one ...", "m", gt=0)
+    angle: float = knob(0.35, "... or this much turn", "rad", gt=0)
+    resolution: float = knob(0.05, "a keyframe keeps its scan thinned to one point per this square ...", "m", gt=0)
+    max_points: int = knob(1000, "... and at most this many points (at most 8 x this + 56 bytes a keyframe)", ge=10)
+    edge_stddev_xy: float = knob(0.003, "the edge between consecutive keyframes: the match's covariance plus this "
+                                 "(loop closures get the matcher's larger covariance_floor for NDT's bias, which "
+                                 "consecutive keyframes share, so it cancels in their relative pose)", "m", ge=0)
+    edge_stddev_yaw: float = knob(0.001, "... and this", "rad", ge=0)
+    local_map_keyframes: int = knob(15, "the local map that scans are matched to: the last this many keyframes ...",
+                                    ge=1)
+    local_map_radius: float = knob(50.0, "... within this distance of the robot; farther scan points are mapped but "
+                                   "not matched", "m", gt=0)
+
+    def validate(self) -> "KeyframeConfig":
+        return check(self, "keyframes.")
 
 
 @dataclass

@@ -25,8 +25,10 @@ from typing import Optional
 import numpy as np
 
 from .. import se2
+from ..settings import check, knob
 from .loop_closure import LoopConfig, find_place
 from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match, voxel_filter
+from .motion import MotionConfig, odometry_growth
 
 TRACKING = "tracking"
 LOST = "lost"
@@ -34,18 +36,23 @@ LOST = "lost"
 
 @dataclass(frozen=True)
 class LocalizerConfig:
-    window_radius: float = 30.0           # m of map around the robot that scans are matched to
-    lost_after: int = 10                  # failed matches in a row before the pose counts as lost
-    recovery_interval: int = 10           # scans between two recovery searches while lost
-    max_recovery_radius: float = 10.0     # m, the largest recovery search window
-    recovery_min_overlap: float = 0.6     # share of the scan within 3σ of the map to recover
-    recovery_max_ambiguity: float = 0.85  # the best other place must score below this × the best
-    lost_growth_xy: float = 0.05          # m of σ added per failed match in a row (linear growth)
-    lost_growth_yaw: float = math.radians(1.5)
-    initial_stddev_xy: float = 0.5        # m, the uncertainty of a pose set by hand (set_pose)
-    initial_stddev_yaw: float = math.radians(15.0)
-    match_resolution: float = 0.1
-    match_max_points: int = 400
+    """Localization in a saved map (preset section ``localization``)."""
+
+    window_radius: float = knob(30.0, "map around the robot that scans are matched to", "m", gt=0)
+    lost_after: int = knob(10, "failed matches in a row before the pose counts as lost", ge=1)
+    recovery_interval: int = knob(10, "scans between two recovery searches while lost", ge=1)
+    max_recovery_radius: float = knob(10.0, "the largest recovery search window", "m", gt=0)
+    recovery_min_overlap: float = knob(0.6, "share of the scan within 3 sigma of the map to recover", ge=0, le=1)
+    recovery_max_ambiguity: float = knob(0.85, "the best other place must score below this times the best",
+                                         ge=0, le=1)
+    lost_growth_xy: float = knob(0.05, "sigma added per failed match in a row (linear growth)", "m", ge=0)
+    lost_growth_yaw: float = knob(math.radians(1.5), "... and to the heading", "rad", ge=0)
+    initial_stddev_xy: float = knob(0.5, "the uncertainty of a pose set by hand (/initialpose without one)", "m",
+                                    gt=0)
+    initial_stddev_yaw: float = knob(math.radians(15.0), "... of its heading", "rad", gt=0)
+
+    def validate(self) -> "LocalizerConfig":
+        return check(self, "localization.")
 
 
 @dataclass
@@ -60,11 +67,11 @@ class Localizer:
     """Tracks the laser pose in a fixed map of keyframe points (see the module docstring)."""
 
     def __init__(self, points: np.ndarray, matcher: MatcherConfig, config: LocalizerConfig = LocalizerConfig(),
-                 prediction=(0.03, math.radians(1.0), 0.1, 0.1, math.radians(2.0))):
+                 motion: MotionConfig = MotionConfig()):
         self.points = np.asarray(points, dtype=float).reshape(-1, 2)
         self.matcher = matcher
         self.config = config
-        self.prediction = prediction        # base σ_xy, σ_yaw; growth per m, per rad, yaw per m
+        self.motion = motion
         self.window: Optional[LocalMap] = None
         self._window_centre: Optional[np.ndarray] = None
         self.pose: Optional[np.ndarray] = None
@@ -115,19 +122,17 @@ class Localizer:
         if self._odom is not None:
             delta = se2.between(self._odom, odom)
             prediction = se2.compose(self.pose, delta)
-            base_xy, base_yaw, per_metre, per_rad, yaw_per_metre = self.prediction
-            d, turn = math.hypot(delta[0], delta[1]), abs(delta[2])
-            grow = np.diag([(per_metre * d) ** 2] * 2 + [(per_rad * turn + yaw_per_metre * d) ** 2])
-            covariance = self.covariance + grow
+            grow_xy, grow_yaw = odometry_growth(self.motion, delta)
+            covariance = self.covariance + np.diag([grow_xy ** 2, grow_xy ** 2, grow_yaw ** 2])
         else:
             prediction, covariance = self.pose.copy(), self.covariance.copy()
         self._odom = odom
-        query = voxel_filter(points, cfg.match_resolution, cfg.match_max_points)
+        query = voxel_filter(points, self.matcher.query_resolution, self.matcher.query_max_points)
         self._update_window(prediction)
         result, recovered = None, False
         if self.failures == 0:
             # Tracking: the prediction and its uncertainty as the prior.
-            floor = np.diag([self.prediction[0] ** 2] * 2 + [self.prediction[1] ** 2])
+            floor = np.diag([self.motion.stddev_xy ** 2] * 2 + [self.motion.stddev_yaw ** 2])
             prior = Prior(prediction, covariance + floor)
             syaw = math.sqrt(prior.covariance[2, 2])
             result = match(self.window, query, prediction, prior, self.matcher,

@@ -30,29 +30,46 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 
 from .. import se2
+from ..settings import check, knob
 from .matcher import LocalMap, MatcherConfig, MatchResult, match, voxel_filter
+
+
+KERNELS = ("cauchy", "huber", "none")
 
 
 @dataclass(frozen=True)
 class LoopConfig:
-    enabled: bool = True
-    min_travel: float = 10.0             # m of path between a candidate and now
-    search_radius: float = 1.5           # m, the radius with no drift
-    drift_rate: float = 0.05             # m of radius per m travelled since last consistent
-    max_search_radius: float = 8.0       # m
-    search_yaw: float = math.radians(25.0)
-    yaw_step: float = math.radians(2.0)
-    raster_resolution: float = 0.3       # m, correlative search step
-    submap_keyframes: int = 10           # keyframes around the candidate (its submap)
-    query_keyframes: int = 5             # the current keyframe and those before it
-    search_interval: int = 3             # keyframes between searches
-    closed_interval: int = 10            # keyframes after an accepted closure before the next search
-    max_candidates: int = 2              # candidates verified per search
-    min_overlap: float = 0.55            # share of query points within 3σ of the submap
-    min_correlative_score: float = 0.35  # mean raster likelihood per point of the best peak
-    max_ambiguity: float = 0.9           # second peak / best peak above this: ambiguous
-    ambiguity_distance: float = 1.0      # m; (or 10°) peaks closer than that are the same
-    max_residual: float = 16.27          # chi² (3 dof, 99.9 %) of a closure after optimising
+    """Loop closure (preset section ``loop_closure``; units m, rad)."""
+
+    enabled: bool = knob(True, "search for loop closures (old keyframes the robot is back at)")
+    min_travel: float = knob(10.0, "only keyframes at least this far back along the path are candidates", "m", ge=0)
+    search_radius: float = knob(1.5, "candidates lie within this radius of the current estimate ...", "m", gt=0)
+    drift_rate: float = knob(0.05, "... plus this times the path travelled since the robot last closed a loop ...",
+                             "m/m", ge=0)
+    max_search_radius: float = knob(8.0, "... at most this; the correlative search covers the same window", "m", gt=0)
+    search_yaw: float = knob(math.radians(25.0), "headings searched around the estimate", "rad", gt=0)
+    yaw_step: float = knob(math.radians(2.0), "heading step of the correlative search", "rad", gt=0)
+    raster_resolution: float = knob(0.3, "translation step of the correlative search", "m", gt=0)
+    submap_keyframes: int = knob(10, "keyframes around a candidate that form its submap ...", ge=1)
+    query_keyframes: int = knob(5, "... and the current keyframes matched against it", ge=1)
+    search_interval: int = knob(3, "keyframes between two searches", ge=1)
+    closed_interval: int = knob(10, "keyframes after an accepted closure before the next search", ge=0)
+    max_candidates: int = knob(2, "candidates verified per search", ge=1)
+    min_overlap: float = knob(0.55, "a closure needs this share of the query within 3 sigma of the submap ...",
+                              ge=0, le=1)
+    min_correlative_score: float = knob(0.35, "... a best correlative peak scoring at least this (mean raster "
+                                        "likelihood per point) ...", ge=0, le=1)
+    max_ambiguity: float = knob(0.9, "... and no other place (ambiguity_distance or 10 deg away) scoring above "
+                                "this fraction of the best: a corridor or a row of identical rooms is not a place",
+                                ge=0, le=1)
+    ambiguity_distance: float = knob(1.0, "peaks closer than this are the same place", "m", gt=0)
+    max_residual: float = knob(16.27, "a closure whose chi-square (3 dof) stays above this after optimising is "
+                               "taken out again (99.9 %: 16.27)", gt=0)
+    kernel: str = knob("cauchy", "robust kernel of loop edges, so that one wrong closure cannot fold the map",
+                       choices=KERNELS)
+
+    def validate(self) -> "LoopConfig":
+        return check(self, "loop_closure.")
 
 
 @dataclass
@@ -191,7 +208,7 @@ class LoopCloser:
         submap_indices = [k for k in submap_indices if k < j - cfg.query_keyframes]
         query_indices = range(max(0, j - cfg.query_keyframes + 1), j + 1)
         submap = LocalMap(voxel_filter(keyframes.points_in_map(poses, submap_indices), 0.05), self.matcher)
-        query = voxel_filter(keyframes.points_in_frame(poses, query_indices, j), self.matcher_resolution)
+        query = voxel_filter(keyframes.points_in_frame(poses, query_indices, j), self.matcher.query_resolution)
         if len(submap) < 50 or len(query) < self.matcher.min_points:
             return None
         found = find_place(submap, query, poses[j], radius, cfg.search_yaw, self.matcher, cfg)
@@ -202,7 +219,6 @@ class LoopCloser:
         self.verified += 1
         return LoopCandidate(i, j, result.pose, result.covariance, result, best_score, ambiguity)
 
-    matcher_resolution = 0.1
 
 
 def find_place(submap: LocalMap, query: np.ndarray, centre, radius: float, yaw_window: float,

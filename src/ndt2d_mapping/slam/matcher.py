@@ -37,6 +37,7 @@ from typing import Optional, Sequence, Tuple
 import numpy as np
 
 from ..errors import ConfigError
+from ..settings import check, knob
 from ..ndt.score import Evaluation, NDTTarget
 
 # Chi-square 99.9 % quantile with 3 degrees of freedom: the prior's consistency gate.
@@ -52,59 +53,48 @@ NOT_CONVERGED = "not_converged"
 
 @dataclass(frozen=True)
 class MatcherConfig:
-    """Scan matching parameters (units: m, rad)."""
+    """Scan matching (preset section ``matcher``; units m, rad)."""
 
-    cell_sizes: Tuple[float, ...] = (1.0, 0.5)   # coarse to fine NDT levels [m]
-    grids: int = 4                               # overlapping grids per level (1, 2 or 4)
-    min_cell_points: int = 3                     # points a local-map cell needs
-    min_stddev: float = 0.02                     # floor on a cell's σ at the finest level [m]
-    coarse_stddev_ratio: float = 0.1            # floor on σ at coarser levels, × their cell size
-    outlier_ratio: float = 0.55                  # share of the uniform term in the point score (PCL)
-    max_iterations: int = 30                     # Newton iterations per level
-    translation_tolerance: float = 5e-4          # stop when a step moves less than this [m] ...
-    rotation_tolerance: float = 5e-4             # ... and turns less than this [rad]
-    max_translation_step: float = 0.3            # per iteration [m]
-    max_rotation_step: float = 0.15              # per iteration [rad]
-    degeneracy_ratio: float = 0.04               # weakest / strongest normal information below this: degenerate
-    min_points: int = 20                         # fewer scan points: no match
-    min_overlap: float = 0.35                    # share of points within 3σ of a cell for success
-    covariance_floor: Tuple[float, float] = (0.01, 0.004)   # σ added for NDT's bias [m, rad]
-    yaw_search_step: float = math.radians(5.0)   # heading steps of a rotation search [rad]
-    line_iterations: int = 5                     # point-to-line refinement after NDT (0: none)
-    line_flatness: float = 0.1                   # cells whose eigenvalue ratio is below this are lines
-    line_scale: float = 0.05                     # m, the Cauchy scale of a point's distance to its line
-    line_max_correction: Tuple[float, float] = (0.05, math.radians(1.0))   # larger refinements are not trusted
+    cell_sizes: Tuple[float, ...] = knob((1.0, 0.5), "NDT levels of the local map, coarse to fine: cell sizes "
+                                         "(each with `grids` grids offset by half a cell)", "m", gt=0, min_length=1)
+    grids: int = knob(4, "overlapping grids per level (1, 2 or 4)", ge=1, le=4)
+    min_cell_points: int = knob(3, "points a local-map cell needs", ge=2)
+    min_stddev: float = knob(0.02, "floor on a local-map cell's sigma at the finest level", "m", gt=0)
+    coarse_stddev_ratio: float = knob(0.1, "floor on sigma at the coarser levels, times their cell size", ge=0, lt=1)
+    outlier_ratio: float = knob(0.55, "share of the uniform outlier term in a point's score (PCL's)", gt=0, lt=1)
+    max_iterations: int = knob(30, "Newton iterations per level", ge=1)
+    translation_tolerance: float = knob(5e-4, "a step that moves less than this ...", "m", gt=0)
+    rotation_tolerance: float = knob(5e-4, "... and turns less than this ends the iterations", "rad", gt=0)
+    max_translation_step: float = knob(0.3, "largest translation of one iteration", "m", gt=0)
+    max_rotation_step: float = knob(0.15, "largest rotation of one iteration", "rad", gt=0)
+    degeneracy_ratio: float = knob(0.04, "a direction constrained less than this fraction of the best-constrained "
+                                   "one (a corridor's axis) is degenerate: the prediction is kept along it", ge=0, lt=1)
+    min_points: int = knob(20, "fewer scan points than this: no match", ge=3)
+    min_overlap: float = knob(0.35, "a match needs this share of its points within 3 sigma of a cell, else the "
+                              "prediction is kept and the scan counted as failed", ge=0, le=1)
+    covariance_floor: Tuple[float, ...] = knob((0.01, 0.004), "sigma added to a match's covariance for NDT's own "
+                                               "bias [m, rad]", ge=0, length=2)
+    yaw_search_step: float = knob(math.radians(5.0), "heading step of a rotation search", "rad", gt=0)
+    line_iterations: int = knob(5, "point-to-line refinement iterations after NDT (0: none)", ge=0)
+    line_flatness: float = knob(0.1, "cells whose eigenvalue ratio is below this are lines", gt=0, le=1)
+    line_scale: float = knob(0.05, "Cauchy scale of a point's distance to its line", "m", gt=0)
+    line_max_correction: Tuple[float, ...] = knob((0.05, math.radians(1.0)), "refinements larger than this are "
+                                                  "not trusted [m, rad]", gt=0, length=2)
+    query_resolution: float = knob(0.1, "scan points are thinned to one per this square before matching", "m", gt=0)
+    query_max_points: int = knob(400, "... and to at most this many points", ge=20)
+    min_distance: float = knob(0.1, "scans after less motion than this since the last matched one (by odometry) "
+                               "...", "m", gt=0)
+    min_angle: float = knob(math.radians(2.0), "... and less turn than this are not matched: the odometry carries "
+                            "the pose", "rad", gt=0)
+    skew_correction: bool = knob(False, "a sweeping laser's keyframes: also estimate a yaw-rate error of the motion "
+                                 "the scan was de-skewed with and remove it before the points join the map")
+
+    def check(self) -> None:
+        if self.grids not in (1, 2, 4):
+            raise ConfigError("parameter '@grids' must be 1, 2 or 4, got {!r}".format(self.grids))
 
     def validate(self) -> "MatcherConfig":
-        for name, value in self.__dict__.items():
-            if name in ("cell_sizes", "covariance_floor", "line_max_correction"):
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ConfigError("parameter {!r} must be a finite number, got {!r}".format(name, value))
-        if not isinstance(self.cell_sizes, (list, tuple)):
-            raise ConfigError("parameter 'match_cell_sizes' must be a list of cell sizes [m], got {!r}".format(
-                self.cell_sizes))
-        sizes = tuple(self.cell_sizes)
-        if not sizes or any(not (isinstance(s, (int, float)) and s > 0 and math.isfinite(s)) for s in sizes):
-            raise ConfigError("parameter 'match_cell_sizes' must be a list of positive cell sizes [m], got {!r}".format(
-                self.cell_sizes))
-        if self.grids not in (1, 2, 4):
-            raise ConfigError("parameter 'match_grids' must be 1, 2 or 4, got {!r}".format(self.grids))
-        for name in ("translation_tolerance", "rotation_tolerance", "max_translation_step", "max_rotation_step",
-                     "min_stddev"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ConfigError("parameter {!r} must be a positive number (a tolerance of 0 would never stop "
-                                  "early), got {!r}".format(name, value))
-        if not (0.0 < self.outlier_ratio < 1.0):
-            raise ConfigError("parameter 'outlier_ratio' must lie in (0, 1), got {!r}".format(self.outlier_ratio))
-        if not (0.0 <= self.degeneracy_ratio < 1.0):
-            raise ConfigError("parameter 'degeneracy_ratio' must lie in [0, 1), got {!r}".format(self.degeneracy_ratio))
-        if not (0.0 <= self.min_overlap <= 1.0):
-            raise ConfigError("parameter 'min_overlap' must lie in [0, 1], got {!r}".format(self.min_overlap))
-        if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
-            raise ConfigError("parameter 'max_iterations' must be an integer >= 1, got {!r}".format(self.max_iterations))
-        return self
+        return check(self, "matcher.")
 
 
 @dataclass
