@@ -8,7 +8,7 @@ from typing import Optional
 import numpy as np
 
 from .simulation import PyBulletClient, _quiet_stdout
-from .static_geometry import tile_meshes
+from .static_geometry import paused_gc, tile_meshes
 from .world import World
 
 
@@ -21,10 +21,20 @@ class RayCaster(PyBulletClient):
         self._p = pybullet
         with _quiet_stdout():
             self._client = pybullet.connect(pybullet.DIRECT)
-        for vertices, faces in tile_meshes(world.static_primitives()):
+        try:
+            with paused_gc():
+                self._load(world)
+        except BaseException:
+            self.close()
+            raise
+
+    def _load(self, world: World) -> None:
+        pybullet = self._p
+        for vertices, faces in tile_meshes(world.static_primitives(), source=world.source or world.name):
             shape = pybullet.createCollisionShape(pybullet.GEOM_MESH, vertices=vertices.tolist(),
                                                   indices=faces.reshape(-1).tolist(),
-                                                  flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=self._client)
+                                                  flags=pybullet.GEOM_FORCE_CONCAVE_TRIMESH,
+                                                  physicsClientId=self._client)
             pybullet.createMultiBody(0, shape, physicsClientId=self._client)
 
     def cast(self, origins: np.ndarray, height: float, beams: int = 720, range_min: float = 0.1,

@@ -6,6 +6,11 @@ world → model (nested too) → link → collision with pose composition, ``<in
 non-static models, and box / cylinder / sphere / plane geometry.  Anything malformed
 raises :class:`WorldError` naming the file and the element; geometry it cannot load
 (meshes, heightmaps) is skipped with a warning kept in ``World.warnings``.
+
+Within bounds: an ``<include>`` (``model://``, ``file://`` or a path) must resolve, links
+followed, inside the world file's own folder, the package's ``worlds/`` folder or a
+folder of ``GAZEBO_MODEL_PATH`` (so a world cannot read files elsewhere); files of at most
+MAX_SDF_BYTES, models nested at most MAX_NESTING deep, at most MAX_STATIC_SHAPES shapes.
 """
 from __future__ import annotations
 
@@ -19,7 +24,10 @@ import numpy as np
 from ..resources import package_path
 from ..errors import WorldError
 from .robot_description import transform_from_xyz_rpy
-from .world import BOX, CYLINDER, PLANE, SPHERE, Primitive, World
+from .world import BOX, CYLINDER, MAX_STATIC_SHAPES, PLANE, SPHERE, Primitive, World
+
+MAX_SDF_BYTES = 64 << 20      # bytes of one SDF file (100,000 boxes take ~30 MB)
+MAX_NESTING = 16              # models within models, includes within includes
 
 _UNSUPPORTED_GEOMETRY = ("mesh", "heightmap", "polyline", "image", "capsule", "ellipsoid")
 
@@ -27,15 +35,19 @@ _UNSUPPORTED_GEOMETRY = ("mesh", "heightmap", "polyline", "image", "capsule", "e
 class _Context:
     """Where we are while loading, for error messages and include resolution."""
 
-    def __init__(self, path: str, model_path: Sequence[str], trail: str = "", depth: int = 0):
+    def __init__(self, path: str, model_path: Sequence[str], trail: str = "", depth: int = 0,
+                 roots: Sequence[str] = (), nesting: int = 0):
         self.path = path
         self.model_path = list(model_path)
         self.trail = trail
         self.depth = depth
+        self.roots = list(roots)        # the folders includes may resolve into (real paths)
+        self.nesting = nesting          # models within models
 
     def child(self, kind: str, name: str) -> "_Context":
         step = "{} '{}'".format(kind, name)
-        return _Context(self.path, self.model_path, self.trail + " > " + step if self.trail else step, self.depth)
+        return _Context(self.path, self.model_path, self.trail + " > " + step if self.trail else step, self.depth,
+                        self.roots, self.nesting + (kind == "model"))
 
     def where(self) -> str:
         return "{}: {}".format(self.path, self.trail) if self.trail else self.path
@@ -167,6 +179,8 @@ def _load_model(ctx: _Context, model: ET.Element, parent: np.ndarray, world: Wor
     if not name:
         raise ctx.error("<model> has no name attribute")
     ctx = ctx.child("model", name)
+    if ctx.nesting > MAX_NESTING:
+        raise ctx.error("models nested more than {} deep".format(MAX_NESTING))
     static = _bool(ctx, model.find("static"), False) if static_override is None else static_override
     model_pose = parent @ (pose_override if pose_override is not None else _pose(ctx, model))
     for link in model.findall("link"):
@@ -184,6 +198,9 @@ def _load_model(ctx: _Context, model: ET.Element, parent: np.ndarray, world: Wor
                              "{}/{}/{}".format(name, link_name, cname), static,
                              "{}/{}".format(name, link_name), mass, _rgba(visual), world)
             if prim is not None:
+                if len(world.primitives) >= MAX_STATIC_SHAPES:
+                    raise cctx.error("the world has more than {:,} collision shapes, more than the simulator takes "
+                                     "(they would need GB and minutes to load): simplify it".format(MAX_STATIC_SHAPES))
                 world.primitives.append(prim)
     for nested in model.findall("model"):
         _load_model(ctx, nested, model_pose, world, static_override=True if static else None)
@@ -197,25 +214,54 @@ def find_model(ctx: _Context, uri: str) -> str:
         rest = uri[len("model://"):].strip("/")
         candidates = [os.path.join(d, rest) for d in ctx.model_path]
     elif uri.startswith("file://"):
-        candidates = [uri[len("file://"):]]
+        rest = uri[len("file://"):]
+        candidates = [rest if os.path.isabs(rest) else os.path.join(os.path.dirname(ctx.path), rest)]
     else:
         candidates = [uri if os.path.isabs(uri) else os.path.join(os.path.dirname(ctx.path), uri)]
     for folder in candidates:
         if os.path.isfile(folder):
-            return folder
+            return _confined(ctx, uri, folder)
         config = os.path.join(folder, "model.config")
         if os.path.isfile(config):
-            return _sdf_from_config(ctx, config)
+            _confined(ctx, uri, config)
+            return _confined(ctx, uri, _sdf_from_config(ctx, config))
         if os.path.isfile(os.path.join(folder, "model.sdf")):
-            return os.path.join(folder, "model.sdf")
+            return _confined(ctx, uri, os.path.join(folder, "model.sdf"))
     raise ctx.error("cannot find {!r}; model path searched: {}".format(uri, ", ".join(ctx.model_path) or "(empty)"))
 
 
-def _sdf_from_config(ctx: _Context, config: str) -> str:
+def _inside(path: str, root: str) -> bool:
     try:
-        root = ET.parse(config).getroot()
-    except ET.ParseError as exc:
-        raise WorldError("{}: not valid XML: {}".format(config, exc)) from None
+        return os.path.commonpath([path, root]) == root
+    except ValueError:   # different drives
+        return False
+
+
+def _confined(ctx: _Context, uri: str, path: str) -> str:
+    """``path`` if it lies (links followed) inside one of the folders includes may use."""
+    real = os.path.realpath(path)
+    if not ctx.roots or any(_inside(real, root) for root in ctx.roots):
+        return path
+    raise ctx.error("<include> {!r} resolves to {}, outside the folders a world may include from ({}): refused.  "
+                    "Copy the model into the world's folder (e.g. models/ beside it) or add its folder to "
+                    "GAZEBO_MODEL_PATH".format(uri, real, ", ".join(ctx.roots)))
+
+
+def allowed_roots(world_file: str) -> List[str]:
+    """The folders (real paths) a world's includes may resolve into: the world file's own
+    folder, the package's ``worlds/`` and the folders of ``GAZEBO_MODEL_PATH``."""
+    folders = [os.path.dirname(os.path.abspath(world_file)), package_path("worlds")]
+    folders += [p for p in os.environ.get("GAZEBO_MODEL_PATH", "").split(os.pathsep) if p]
+    roots = []
+    for folder in folders:
+        real = os.path.realpath(folder)
+        if real not in roots:
+            roots.append(real)
+    return roots
+
+
+def _sdf_from_config(ctx: _Context, config: str) -> str:
+    root = _parse(config)
     entries = root.findall("sdf")
     if not entries:
         raise WorldError("{}: <model> lists no <sdf> file".format(config))
@@ -236,10 +282,11 @@ def _load_include(ctx: _Context, include: ET.Element, parent: np.ndarray, world:
     if uri_element is None or not (uri_element.text or "").strip():
         raise ctx.error("<include> has no <uri>")
     uri = uri_element.text.strip()
-    if ctx.depth > 16:
-        raise ctx.error("includes nested more than 16 deep (a model including itself?) at {!r}".format(uri))
+    if ctx.depth > MAX_NESTING:
+        raise ctx.error("includes nested more than {} deep (a model including itself?) at {!r}".format(
+            MAX_NESTING, uri))
     path = find_model(ctx, uri)
-    inner = _Context(path, ctx.model_path, ctx.trail, ctx.depth + 1)
+    inner = _Context(path, ctx.model_path, ctx.trail, ctx.depth + 1, ctx.roots, ctx.nesting)
     root = _parse(path)
     model = root.find("model") if root.tag == "sdf" else (root if root.tag == "model" else None)
     if model is None:
@@ -257,11 +304,19 @@ def _load_include(ctx: _Context, include: ET.Element, parent: np.ndarray, world:
 
 def _parse(path: str) -> ET.Element:
     try:
+        if os.path.exists(path) and not os.path.isfile(path):
+            raise WorldError("{}: not a regular file".format(path))
+        size = os.path.getsize(path)
+        if size > MAX_SDF_BYTES:
+            raise WorldError("{}: {:,} bytes, more than the {:,} an SDF file may have: split the world or simplify "
+                             "it".format(path, size, MAX_SDF_BYTES))
         return ET.parse(path).getroot()
     except FileNotFoundError:
         raise WorldError("{}: no such file".format(path)) from None
     except ET.ParseError as exc:
         raise WorldError("{}: not valid XML: {}".format(path, exc)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise WorldError("{}: cannot read: {}".format(path, exc)) from None
 
 
 def default_model_path(world_file: str) -> List[str]:
@@ -281,7 +336,8 @@ def default_model_path(world_file: str) -> List[str]:
 def load_sdf_world(path: str, model_path: Optional[Sequence[str]] = None) -> World:
     """Read a Gazebo ``.world``/``.sdf`` file into a :class:`World`."""
     root = _parse(path)
-    ctx = _Context(path, default_model_path(path) if model_path is None else model_path)
+    ctx = _Context(path, default_model_path(path) if model_path is None else model_path,
+                   roots=allowed_roots(path) + ([os.path.realpath(p) for p in model_path] if model_path else []))
     world_element = root.find("world") if root.tag == "sdf" else (root if root.tag == "world" else None)
     if world_element is None:
         raise ctx.error("no <world> element (is this an SDF world file?)")

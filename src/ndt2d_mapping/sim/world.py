@@ -10,6 +10,16 @@ import numpy as np
 
 BOX, CYLINDER, SPHERE, PLANE = "box", "cylinder", "sphere", "plane"
 
+# The budgets of a world (SDF or map image), so that any world accepted loads in seconds
+# and under 1 GB: PyBullet keeps ~270 bytes a triangle of its static meshes and ~200 a
+# vertex, the world's shapes ~0.9 kB each (measured peaks: 146,000 isolated map-image
+# boxes 0.85 GB, 125,000 boxes sharing corners 0.69 GB, 100,000 isolated ones 0.6 GB).
+MAX_STATIC_SHAPES = 100_000
+MAX_WORLD_TRIANGLES = 1_200_000
+# m: |x| and |y| of anything in a world (map origins and corners, spawn poses).  A building
+# or a campus fits many times over; the window draws in float32, which keeps 1 cm here.
+MAX_COORDINATE = 100_000.0
+
 
 @dataclass(frozen=True)
 class Primitive:
@@ -48,6 +58,11 @@ class World:
         """The static geometry cut by the horizontal plane z = ``height`` (m)."""
         return slice_primitives(self.static_primitives(), height)
 
+    def extent(self) -> Optional[Tuple[float, float, float, float, float]]:
+        """(xmin, ymin, xmax, ymax, ztop) of the static geometry's bounding boxes (m), or
+        None when it has none but planes."""
+        return primitives_extent(self.static_primitives())
+
 
 @dataclass
 class Footprint:
@@ -61,11 +76,32 @@ class Footprint:
     circles: np.ndarray
 
     def segments(self) -> np.ndarray:
-        """(S, 4) polygon edges as (x0, y0, x1, y1)."""
+        """(S, 4) polygon edges as (x0, y0, x1, y1) (each polygon's edges together)."""
         if not self.polygons:
             return np.zeros((0, 4))
-        parts = [np.hstack([poly, np.roll(poly, -1, axis=0)]) for poly in self.polygons]
+        parts = []
+        for _, polygons in _by_vertex_count(self.polygons):        # vectorised over polygons of one size
+            stacked = np.stack(polygons)
+            parts.append(np.concatenate([stacked, np.roll(stacked, -1, axis=1)], axis=2).reshape(-1, 4))
         return np.vstack(parts)
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """(N,) True where each of (N, 2) points lies inside (or on) a polygon or a circle."""
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        inside = np.zeros(len(points), dtype=bool)
+        for _, polygons in _by_vertex_count(self.polygons):       # convex, counter-clockwise
+            stacked = np.stack(polygons)                           # (P, K, 2)
+            edge = np.roll(stacked, -1, axis=1) - stacked
+            for start in range(0, len(points), max(1, 4_000_000 // stacked.size)):
+                p = points[start:start + max(1, 4_000_000 // stacked.size)]
+                rel = p[:, None, None, :] - stacked[None]          # (N, P, K, 2)
+                cross = edge[None, ..., 0] * rel[..., 1] - edge[None, ..., 1] * rel[..., 0]
+                inside[start:start + len(p)] |= np.all(cross >= 0.0, axis=2).any(axis=1)
+        if len(self.circles):
+            c = self.circles
+            inside |= (np.hypot(points[:, None, 0] - c[None, :, 0], points[:, None, 1] - c[None, :, 1])
+                       <= c[None, :, 2]).any(axis=1)
+        return inside
 
     def bounds(self) -> Optional[Tuple[float, float, float, float]]:
         """(xmin, ymin, xmax, ymax) of all geometry, or None if empty."""
@@ -119,6 +155,14 @@ class Footprint:
         return np.mod(angle, math.pi)
 
 
+def _by_vertex_count(polygons: Sequence[np.ndarray]) -> List[Tuple[int, List[np.ndarray]]]:
+    """The polygons grouped by their number of vertices (in order within each group)."""
+    groups: dict = {}
+    for poly in polygons:
+        groups.setdefault(len(poly), []).append(poly)
+    return list(groups.items())
+
+
 def point_segment_distance(points: np.ndarray, segments: np.ndarray) -> np.ndarray:
     """(N, S) distances from (N, 2) points to (S, 4) segments (x0, y0, x1, y1)."""
     a = segments[None, :, 0:2]
@@ -158,18 +202,72 @@ def _convex_ccw(points: np.ndarray) -> Optional[np.ndarray]:
     return hull if len(hull) >= 3 else None
 
 
+def half_extents(primitives: Sequence[Primitive]) -> Tuple[np.ndarray, np.ndarray]:
+    """Centres (N, 3) and half extents (N, 3) of the world-frame bounding boxes of
+    non-plane ``primitives`` (in their order; m)."""
+    solid = [p for p in primitives if p.kind != PLANE]
+    if not solid:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    poses = np.stack([p.pose for p in solid])
+    local = np.array([p.size if p.kind == BOX else (2 * p.size[0], 2 * p.size[0], p.size[1]) if p.kind == CYLINDER
+                      else (2 * p.size[0],) * 3 for p in solid], dtype=float) / 2.0
+    half = np.einsum("nij,nj->ni", np.abs(poses[:, :3, :3]), local)
+    spheres = np.array([p.kind == SPHERE for p in solid])
+    half[spheres] = local[spheres]          # a sphere's box does not turn with it
+    return poses[:, :3, 3], half
+
+
+def primitives_extent(primitives: Sequence[Primitive]) -> Optional[Tuple[float, float, float, float, float]]:
+    """(xmin, ymin, xmax, ymax, ztop) of the bounding boxes of non-plane ``primitives``
+    (m), None if there are none."""
+    centres, half = half_extents(primitives)
+    if not len(centres):
+        return None
+    low, high = (centres - half).min(axis=0), (centres + half).max(axis=0)
+    return float(low[0]), float(low[1]), float(high[0]), float(high[1]), float(high[2])
+
+
+def _upright_box_cuts(boxes: Sequence[Primitive], height: float) -> List[Optional[np.ndarray]]:
+    """The cuts of boxes whose local z axis is vertical, all at once: for each a (4, 2)
+    counter-clockwise rectangle starting at its lowest x (then y) corner, as
+    :func:`_convex_ccw` gives it, or None where the plane misses the box."""
+    poses = np.stack([b.pose for b in boxes])
+    sizes = np.array([b.size for b in boxes], dtype=float)
+    hit = np.abs(height - poses[:, 2, 3]) <= sizes[:, 2] / 2.0
+    corners = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], dtype=float)[None] * (sizes[:, None, :2] / 2.0)
+    xy = np.einsum("nij,nkj->nki", poses[:, :2, :2], corners) + poses[:, None, :2, 3]
+    flipped = np.linalg.det(poses[:, :2, :2]) < 0       # upside down: the corners run clockwise
+    xy[flipped] = xy[flipped, ::-1]
+    rounded = np.round(xy, 12)
+    first = np.lexsort((rounded[..., 1], rounded[..., 0]), axis=-1)[:, 0]
+    order = (first[:, None] + np.arange(4)[None]) % 4
+    xy = np.take_along_axis(rounded, order[..., None], axis=1)
+    return [xy[i] if hit[i] else None for i in range(len(boxes))]
+
+
+def _is_upright(prim: Primitive) -> bool:
+    return prim.kind == BOX and abs(abs(prim.pose[2, 2]) - 1.0) < 1e-12
+
+
 def slice_primitives(primitives: Sequence[Primitive], height: float) -> Footprint:
     """Cut boxes, cylinders and spheres by the plane z = ``height``.
 
     Boxes give convex polygons whatever their orientation; upright cylinders and
     spheres give circles; a tilted cylinder is approximated by the polygon through 32
-    points of its cut.  Planes are the floor and give nothing.
+    points of its cut.  Planes are the floor and give nothing.  Upright boxes (all the
+    walls of a map image) are cut together, vectorised.
     """
     polygons: List[np.ndarray] = []
     circles: List[Tuple[float, float, float]] = []
+    upright = [p for p in primitives if _is_upright(p)]
+    upright_cuts = iter(_upright_box_cuts(upright, height) if upright else [])
     for prim in primitives:
         pose = prim.pose
-        if prim.kind == BOX:
+        if _is_upright(prim):
+            cut = next(upright_cuts)
+            if cut is not None:
+                polygons.append(cut)
+        elif prim.kind == BOX:
             corners = (_BOX_CORNERS * (np.asarray(prim.size) / 2.0)) @ pose[:3, :3].T + pose[:3, 3]
             cut = []
             for i, j in _BOX_EDGES:
