@@ -6,13 +6,16 @@ in the scene (red points, dotted rays).  No rospy: :class:`~ndt2d_mapping.sim.si
 
 Keys in the window: 1 the camera behind the robot, 2 the top view, 3 a free camera
 (PyBullet's mouse controls move it), 4 the laser drawing on and off.
-PyBullet's own keys stay (w wireframe, g its panels back, ...).
+PyBullet's own keys stay (w wireframe, g its panels back, ...).  The camera behind the
+robot is pulled in front of the first wall between it and the robot (a ray test), so it
+never looks at the robot through a wall.  The panels are off from the moment the window
+opens (:func:`hide_panels`; the simulation also stops drawing while it loads).
 """
 from __future__ import annotations
 
 import math
 import time
-from typing import Optional, Sequence, Tuple
+from typing import Callable, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -21,17 +24,48 @@ from .config import GUI_CAMERAS, GuiConfig
 KEYS = {ord("1"): "follow", ord("2"): "top", ord("3"): "free"}
 LASER_KEY = ord("4")
 HELP = "PyBullet window keys: 1 camera behind the robot, 2 top view, 3 free camera (mouse), 4 laser drawing on/off"
+# The follow camera stays this far (m) on the robot's side of the first wall between them.
+CAMERA_WALL_MARGIN = 0.2
+FOLLOW_TARGET_HEIGHT = 0.2   # m above base_footprint the follow camera looks at
 HIT_COLOUR = (0.9, 0.05, 0.05)
 RAY_COLOUR = (1.0, 0.45, 0.35)
 
 
 def follow_camera(x: float, y: float, yaw: float, distance: float, pitch: float,
-                  target_height: float = 0.2) -> dict:
+                  target_height: float = FOLLOW_TARGET_HEIGHT) -> dict:
     """Arguments of ``resetDebugVisualizerCamera`` for a camera ``distance`` m behind the
     robot at (x, y) facing ``yaw`` (rad), looking down by ``pitch`` (rad, negative)."""
     # PyBullet's camera yaw is in degrees and 0 looks along +y: facing yaw means yaw − 90°.
     return dict(cameraDistance=distance, cameraYaw=math.degrees(yaw) - 90.0, cameraPitch=math.degrees(pitch),
                 cameraTargetPosition=[x, y, target_height])
+
+
+def follow_eye(x: float, y: float, yaw: float, distance: float, pitch: float,
+               target_height: float = FOLLOW_TARGET_HEIGHT) -> np.ndarray:
+    """Where the follow camera of :func:`follow_camera` is (world, m): ``distance`` m back
+    from the target along the robot's heading ``yaw``, raised by ``-pitch``."""
+    back = distance * math.cos(pitch)
+    return np.array([x - back * math.cos(yaw), y - back * math.sin(yaw), target_height - distance * math.sin(pitch)])
+
+
+def clear_distance(distance: float, hit_fraction: Optional[float]) -> float:
+    """The follow camera's distance (m) from the target: ``distance``, or in front of the
+    first wall on the way back from the target (``hit_fraction`` of ``distance`` along;
+    None: nothing there) - CAMERA_WALL_MARGIN m short of it, or half way when it is nearer
+    than twice that, so the camera is always on the target's side of the wall."""
+    if hit_fraction is None:
+        return distance
+    hit = hit_fraction * distance
+    return min(distance, hit - min(CAMERA_WALL_MARGIN, hit / 2.0))
+
+
+def hide_panels(pybullet, client: int) -> None:
+    """No debug panels in the window (PyBullet's own controls, the synthetic camera's RGB,
+    depth and segmentation previews): call right after connecting, before loading."""
+    p = pybullet
+    for flag in (p.COV_ENABLE_GUI, p.COV_ENABLE_RGB_BUFFER_PREVIEW, p.COV_ENABLE_DEPTH_BUFFER_PREVIEW,
+                 p.COV_ENABLE_SEGMENTATION_MARK_PREVIEW):
+        p.configureDebugVisualizer(flag, 0, physicsClientId=client)
 
 
 def top_camera(bounds: Sequence[float], projection: Sequence[float], top: float = 0.0, margin: float = 0.05) -> dict:
@@ -80,8 +114,12 @@ class GuiView:
     """The window's camera and drawings, kept up to date at ``refresh_rate`` (wall time)."""
 
     def __init__(self, pybullet, client: int, config: GuiConfig, world_bounds: Optional[Sequence[float]],
-                 laser_height: float, world_top: float = 0.0, clock=time.monotonic):
+                 laser_height: float, world_top: float = 0.0, clock=time.monotonic,
+                 ray_test: Optional[Callable[[Sequence[float], Sequence[float]], Optional[float]]] = None):
+        """``ray_test(start, end)``: the fraction of the way at which the segment first
+        meets a wall (None: none), so that the follow camera stays in front of walls."""
         self._p, self._client = pybullet, client
+        self._ray_test = ray_test
         self.config = config
         self.camera = config.camera
         self.show_laser = config.show_laser
@@ -92,17 +130,24 @@ class GuiView:
         self._period = 1.0 / config.refresh_rate
         self._next_camera = self._next_laser = -math.inf
         self._points_id = self._rays_id = None
-        p = pybullet
-        for flag in (p.COV_ENABLE_GUI, p.COV_ENABLE_RGB_BUFFER_PREVIEW, p.COV_ENABLE_DEPTH_BUFFER_PREVIEW,
-                     p.COV_ENABLE_SEGMENTATION_MARK_PREVIEW):
-            p.configureDebugVisualizer(flag, 0, physicsClientId=client)
+        hide_panels(pybullet, client)
         self._camera_changed = True
+        self._held = set()              # keys seen down and not yet released
 
     # ------------------------------------------------------------- keys and camera
     def _poll_keys(self) -> None:
-        events = self._p.getKeyboardEvents(physicsClientId=self._client)
+        """The keys pressed since the last poll.  PyBullet keeps one event a key until it
+        is polled, and a release overwrites the press: a key tapped between two polls
+        (20 Hz) shows only as released, so a release whose press was not seen counts."""
+        p = self._p
+        events = p.getKeyboardEvents(physicsClientId=self._client)
         for key, state in events.items():
-            if not state & self._p.KEY_WAS_TRIGGERED:
+            pressed = bool(state & p.KEY_WAS_TRIGGERED) or bool(state & p.KEY_WAS_RELEASED and key not in self._held)
+            if state & p.KEY_IS_DOWN:
+                self._held.add(key)
+            else:
+                self._held.discard(key)
+            if not pressed:
                 continue
             if key in KEYS and KEYS[key] != self.camera:
                 self.camera = KEYS[key]
@@ -128,13 +173,24 @@ class GuiView:
         self._poll_keys()
         p, cid = self._p, self._client
         if self.camera == "follow":
-            p.resetDebugVisualizerCamera(**follow_camera(pose[0], pose[1], pose[2], self.config.follow_distance,
-                                                         self.config.follow_pitch), physicsClientId=cid)
+            p.resetDebugVisualizerCamera(**self.follow_view(pose), physicsClientId=cid)
         elif self.camera == "top" and self._camera_changed:
             bounds = self.world_bounds or (pose[0] - 5.0, pose[1] - 5.0, pose[0] + 5.0, pose[1] + 5.0)
             projection = p.getDebugVisualizerCamera(physicsClientId=cid)[3]
             p.resetDebugVisualizerCamera(**top_camera(bounds, projection, self.world_top), physicsClientId=cid)
         self._camera_changed = False
+
+    def follow_view(self, pose: Tuple[float, float, float]) -> dict:
+        """The follow camera's arguments for the robot at ``pose``, pulled in front of the
+        first wall on the way back from the robot to where the camera would be (a ray
+        test from the robot: the camera never looks at it through a wall)."""
+        x, y, yaw = pose
+        distance, pitch = self.config.follow_distance, self.config.follow_pitch
+        if self._ray_test is not None:
+            target = (x, y, FOLLOW_TARGET_HEIGHT)
+            eye = follow_eye(x, y, yaw, distance, pitch, FOLLOW_TARGET_HEIGHT)
+            distance = clear_distance(distance, self._ray_test(target, eye.tolist()))
+        return follow_camera(x, y, yaw, distance, pitch, FOLLOW_TARGET_HEIGHT)
 
     # ------------------------------------------------------------- laser
     def show_scan(self, scan) -> None:

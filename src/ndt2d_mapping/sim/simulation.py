@@ -14,16 +14,17 @@ import os
 import tempfile
 from dataclasses import dataclass
 from operator import itemgetter
-from typing import List, Optional, Tuple
+from typing import Iterator, List, Optional, Tuple
 
 import numpy as np
 
 from ..errors import ConfigError
 from ..se2 import quaternion_to_yaw
 from .config import SimulatorConfig
-from .gui import GuiView
+from .gui import GuiView, hide_panels
 from .robot_description import DriveGeometry, read_drive_geometry, with_root_inertia
-from .static_geometry import tile_meshes
+from .spawn import RobotExtent, check_spawn
+from .static_geometry import paused_gc, tile_meshes
 from .world import PLANE, World
 
 WORLD_GROUP = 0x2   # collision filter group of world geometry; laser rays hit only this
@@ -33,6 +34,9 @@ ROBOT_GROUP = 0x1
 RAY_STAGE_FACTOR = 1.2
 RAY_STAGE_MARGIN = 0.3
 RAY_STAGE_OVERLAP = 1e-3
+# m above the floor from which the robot's body is checked against the world at its spawn
+# (below, the wheels and casters touch the floor by design).
+SPAWN_CHECK_BOTTOM = 0.02
 
 
 @contextlib.contextmanager
@@ -189,24 +193,61 @@ class Simulation(PyBulletClient):
             self._client = pybullet.connect(pybullet.GUI if config.gui else pybullet.DIRECT)
         if self._client < 0:
             raise ConfigError("PyBullet could not connect ({} mode)".format("GUI" if config.gui else "DIRECT"))
-        p = pybullet
-        p.setGravity(0, 0, -9.81, physicsClientId=self._client)
-        p.setTimeStep(1.0 / config.physics_rate, physicsClientId=self._client)
-        p.setPhysicsEngineParameter(numSolverIterations=20, physicsClientId=self._client)
-        self._world_bodies = self._load_world()
-        self._robot = self._load_robot(urdf_xml)
-        self.view: Optional[GuiView] = None
-        if config.gui:
-            footprint = world.footprint(self.geometry.laser_offset[2])
-            self.view = GuiView(p, self._client, config.gui_view, footprint.bounds(), self.geometry.laser_offset[2],
-                                self._world_top)
+        try:
+            self._load(urdf_xml)
+        except BaseException:
+            self.close()            # no PyBullet client (and window) left behind by a world refused
+            raise
         self._step_index = 0
         self._laser_dirs = None
         self._init_laser()
         self._init_schedules()
         self.reset()
+        if self.view is not None:       # the window shows the robot from its first frame
+            self.view.update(self.true_pose())
 
     # ------------------------------------------------------------------ loading
+    def _load(self, urdf_xml: str) -> None:
+        """World, robot, spawn check (``spawn_warnings``: what the node logs) and (gui)
+        the window's view.  The window shows no panels from the start, and draws nothing
+        while the world loads: its panels and previews showed for all of willow_garage's
+        23 s of loading (on a busy 2-core machine), which drawing each new body slowed
+        too - 8 s without."""
+        p, cid, config = self._p, self._client, self.config
+        if config.gui:
+            hide_panels(p, cid)
+            p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 0, physicsClientId=cid)
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setTimeStep(1.0 / config.physics_rate, physicsClientId=cid)
+        p.setPhysicsEngineParameter(numSolverIterations=20, physicsClientId=cid)
+        self._world_bodies = self._load_world()
+        self._robot = self._load_robot(urdf_xml)
+        self.robot_extent = self._measure_robot()
+        self.spawn_warnings = check_spawn(self.world, self.spawn, self.robot_extent, config.laser.range_max)
+        self.view: Optional[GuiView] = None
+        if config.gui:
+            extent = self.world.extent()
+            self.view = GuiView(p, cid, config.gui_view, extent[:4] if extent else None,
+                                self.geometry.laser_offset[2], self._world_top, ray_test=self.camera_ray)
+            p.configureDebugVisualizer(p.COV_ENABLE_RENDERING, 1, physicsClientId=cid)
+
+    def _measure_robot(self) -> RobotExtent:
+        """The robot's body from PyBullet's bounding boxes of its links (loaded at the
+        origin, unturned): its reach from base_footprint and its top."""
+        p, cid = self._p, self._client
+        boxes = np.array([p.getAABB(self._robot, link, physicsClientId=cid)
+                          for link in range(-1, p.getNumJoints(self._robot, physicsClientId=cid))])
+        corners = np.abs(boxes[:, :, :2]).max(axis=1)            # (links, 2): farthest |x|, |y|
+        return RobotExtent(radius=float(np.hypot(corners[:, 0], corners[:, 1]).max()),
+                           bottom=SPAWN_CHECK_BOTTOM, top=float(boxes[:, 1, 2].max()))
+
+    def camera_ray(self, start, end) -> Optional[float]:
+        """Fraction (0..1) of the way from ``start`` to ``end`` (world, m) at which the
+        segment first meets world geometry (not the robot), None if it meets none."""
+        result = self._p.rayTestBatch([list(start)], [list(end)], collisionFilterMask=WORLD_GROUP,
+                                      physicsClientId=self._client)[0]
+        return float(result[2]) if result[0] >= 0 else None
+
     def _load_world(self) -> List[int]:
         p, cid = self._p, self._client
         bodies = []
@@ -220,22 +261,28 @@ class Simulation(PyBulletClient):
                 bodies.append(p.createMultiBody(0, shape, basePosition=pos, physicsClientId=cid))
         static = [prim for prim in self.world.primitives if prim.static and prim.kind != PLANE]
         self._world_top = 0.0          # m, the highest point of the static geometry
-        for vertices, faces in tile_meshes(static):
-            self._world_top = max(self._world_top, float(vertices[:, 2].max()))
-            shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertices.tolist(),
-                                           indices=faces.reshape(-1).tolist(),
-                                           flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid)
-            visual = -1
-            if self.config.gui:
-                visual = p.createVisualShape(p.GEOM_MESH, vertices=vertices.tolist(),
-                                             indices=faces.reshape(-1).tolist(),
-                                             rgbaColor=[0.75, 0.75, 0.72, 1.0], physicsClientId=cid)
-            bodies.append(p.createMultiBody(0, shape, visual, physicsClientId=cid))
+        with paused_gc():
+            meshes = list(self._static_bodies(static))
+        bodies += meshes
         self._dynamic_bodies = self._load_dynamic()
         for body in bodies + self._dynamic_bodies:
             p.setCollisionFilterGroupMask(body, -1, WORLD_GROUP, 0xFFFF, physicsClientId=cid)
             p.changeDynamics(body, -1, lateralFriction=0.8, physicsClientId=cid)
         return bodies
+
+    def _static_bodies(self, static: List) -> Iterator[int]:
+        """One static body per mesh of the static shapes (see :func:`tile_meshes`)."""
+        p, cid = self._p, self._client
+        for vertices, faces in tile_meshes(static, source=self.world.source or self.world.name):
+            self._world_top = max(self._world_top, float(vertices[:, 2].max()))
+            vertex_list, index_list = vertices.tolist(), faces.reshape(-1).tolist()
+            shape = p.createCollisionShape(p.GEOM_MESH, vertices=vertex_list, indices=index_list,
+                                           flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=cid)
+            visual = -1
+            if self.config.gui:
+                visual = p.createVisualShape(p.GEOM_MESH, vertices=vertex_list, indices=index_list,
+                                             rgbaColor=[0.75, 0.75, 0.72, 1.0], physicsClientId=cid)
+            yield p.createMultiBody(0, shape, visual, physicsClientId=cid)
 
     def _load_dynamic(self) -> List[int]:
         """Shapes of non-static models: one movable body per link (≤ 16 shapes each)."""
