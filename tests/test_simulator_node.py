@@ -1,17 +1,21 @@
 """The simulator node's direct (synchronous) publishing, without a master: a subscriber
 that stops reading is dropped after the send timeout instead of blocking the simulation;
-one that reads keeps its connection; small messages leave at once (TCP_NODELAY)."""
+one that reads keeps its connection; small messages leave at once (TCP_NODELAY).  And its
+warnings stay short whatever the numbers (a /cmd_vel of 1e308 printed 309 digits)."""
+import math
 import socket
 import threading
 import time
 from types import SimpleNamespace
 
+from hypothesis import given
+from hypothesis import strategies as st
 from rospy.impl.tcpros_base import TCPROSTransport
 from rospy.impl.tcpros_pubsub import TCPROSPub
 from rospy.topics import _PublisherImpl
 from sensor_msgs.msg import LaserScan
 
-from ndt2d_mapping.nodes.simulator_node import configure_connections
+from ndt2d_mapping.nodes.simulator_node import clamp_warning, compact, configure_connections, non_finite_warning
 
 
 def publisher_with_subscriber(topic="/laser", receive_buffer=None):
@@ -89,3 +93,22 @@ def test_connections_are_given_a_timeout_once():
     configure_connections([SimpleNamespace()], guarded)   # no rospy internals: nothing happens
     transport.close()
     peer.close()
+
+
+def test_a_hostile_cmd_vel_is_warned_about_in_a_few_characters():
+    assert clamp_warning((1e308, -1e308), (1.0, -2.0)) == ("/cmd_vel (1e+308 m/s, -1e+308 rad/s) exceeds the robot's "
+                                                           "limits; clamped to (1, -2)")
+    assert clamp_warning((1.23456, 0.5), (1.0, 0.5)).startswith("/cmd_vel (1.23 m/s, 0.5 rad/s)")
+    assert non_finite_warning(math.nan, -math.inf) == "ignoring a non-finite /cmd_vel (linear.x=nan, angular.z=-inf)"
+    assert compact(10 ** 400) == "1e+400" and compact("x" * 1000) == "'" + "x" * 56 + "..."
+    assert compact(True) == "True" and compact(0.1 + 0.2) == "0.3"
+
+
+@given(st.floats(allow_nan=True, allow_infinity=True), st.floats(allow_nan=True, allow_infinity=True),
+       st.floats(-1.0, 1.0), st.floats(-2.0, 2.0))
+def test_warnings_stay_short_for_any_numbers(linear, angular, clamped_linear, clamped_angular):
+    """Each number in at most 10 characters (-1.11e-308: 3 significant digits and an exponent)."""
+    clamp = "/cmd_vel ( m/s,  rad/s) exceeds the robot's limits; clamped to (, )"
+    assert len(clamp_warning((linear, angular), (clamped_linear, clamped_angular))) <= len(clamp) + 4 * 10
+    ignored = "ignoring a non-finite /cmd_vel (linear.x=, angular.z=)"
+    assert len(non_finite_warning(linear, angular)) <= len(ignored) + 2 * 10

@@ -78,8 +78,7 @@ class SimulatorNode:
     def _on_cmd_vel(self, msg: Twist):
         linear, angular = msg.linear.x, msg.angular.z
         if not (math.isfinite(linear) and math.isfinite(angular)):
-            rospy.logwarn_throttle(5.0, "ignoring a non-finite /cmd_vel (linear.x={}, angular.z={})".format(
-                linear, angular))
+            rospy.logwarn_throttle(5.0, non_finite_warning(linear, angular))
             return
         with self._lock:
             self._pending_command = (linear, angular)
@@ -152,8 +151,7 @@ class SimulatorNode:
                 applied = sim.set_command(*command)
                 if applied != tuple(requested) and time.monotonic() - warned > 5.0:
                     warned = time.monotonic()
-                    rospy.logwarn("/cmd_vel ({:.3f} m/s, {:.3f} rad/s) exceeds the robot's limits; "
-                                  "clamped to ({:.3f}, {:.3f})".format(*requested, *applied))
+                    rospy.logwarn(clamp_warning(requested, applied))
             if self._paused:
                 time.sleep(0.01)
                 anchor_wall, anchor_sim = time.monotonic(), sim.time
@@ -172,8 +170,8 @@ class SimulatorNode:
                     if time.monotonic() - warned_timeout > 5.0:
                         warned_timeout = time.monotonic()
                         rospy.logwarn("no /cmd_vel for {} s of sim time: the robot stops (drive/cmd_timeout; {} "
-                                      "time(s) since the start or reset)".format(sim.config.drive.cmd_timeout,
-                                                                                 timeouts))
+                                      "time(s) since the start or reset)".format(
+                                          compact(sim.config.drive.cmd_timeout), timeouts))
             if out.scan is not None:
                 self.laser_pub.publish(conversions.laser_scan_msg(out.scan, self.laser_frame))
             if rtf > 0 and out.clock:
@@ -182,6 +180,30 @@ class SimulatorNode:
                     time.sleep(ahead)
                 elif ahead < -0.5:  # cannot keep up: do not try to catch up later
                     anchor_wall, anchor_sim = time.monotonic(), sim.time
+
+
+def compact(value, digits: int = 3) -> str:
+    """A value for a log message, short whatever it is: numbers with ``digits`` significant
+    digits (1e308 is ``1e+308``, not 309 digits), anything else as its repr, cut at 60
+    characters."""
+    if isinstance(value, float) or (isinstance(value, int) and not isinstance(value, bool)):
+        try:
+            return "{:.{}g}".format(value, digits)
+        except OverflowError:       # an integer beyond any float
+            return "{}{}e+{}".format("-" if value < 0 else "", str(abs(value))[0], len(str(abs(value))) - 1)
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def non_finite_warning(linear: float, angular: float) -> str:
+    """The warning for a /cmd_vel that is ignored as not finite."""
+    return "ignoring a non-finite /cmd_vel (linear.x={}, angular.z={})".format(compact(linear), compact(angular))
+
+
+def clamp_warning(requested, applied) -> str:
+    """The warning for a /cmd_vel (m/s, rad/s) clamped to the robot's limits."""
+    return "/cmd_vel ({} m/s, {} rad/s) exceeds the robot's limits; clamped to ({}, {})".format(
+        *(compact(float(v)) for v in tuple(requested) + tuple(applied)))
 
 
 def _direct_publisher(topic: str, data_class) -> rospy.Publisher:
@@ -246,12 +268,14 @@ def main():
                 try:
                     spawn[index] = float(value)
                 except (TypeError, ValueError):
-                    raise ConfigError("parameter {!r} must be a number, got {!r}".format("~" + key, value)) from None
+                    raise ConfigError("parameter {!r} must be a number, got {}".format(
+                        "~" + key, compact(value))) from None
                 if not math.isfinite(spawn[index]):
-                    raise ConfigError("parameter {!r} must be finite, got {!r}".format("~" + key, value))
+                    raise ConfigError("parameter {!r} must be finite, got {}".format("~" + key, compact(value)))
         rate = node["joint_states_rate"]
         if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0 < rate < math.inf:
-            raise ConfigError("parameter '~joint_states_rate' must be a positive number, got {!r}".format(rate))
+            raise ConfigError("parameter '~joint_states_rate' must be a positive number, got {}".format(
+                compact(rate)))
         description_param = node["robot_description_param"]
         if not rospy.has_param(description_param):
             raise ConfigError("no robot description: parameter {!r} is not set (sim.launch sets it with "
@@ -261,10 +285,13 @@ def main():
     except (ConfigError, WorldError) as error:
         rospy.logfatal(str(error))
         sys.exit(2)
-    rospy.loginfo("simulating world {!r} ({} shapes), spawn ({:.2f}, {:.2f}, {:.2f}), laser {} rays at {} Hz{}, "
-                  "real_time_factor {}".format(world.name, len(world.primitives), *spawn, config.laser.beams,
-                                                config.laser.rate, " (rolling)" if config.laser.rolling_scan else "",
-                                                config.real_time_factor or "max"))
+    for warning in sim.spawn_warnings:
+        rospy.logwarn(warning)
+    rospy.loginfo("simulating world {!r} ({} shapes), spawn ({}, {}, {}), laser {} rays at {} Hz{}, "
+                  "real_time_factor {}".format(world.name, len(world.primitives), *(compact(v, 6) for v in spawn),
+                                                config.laser.beams, compact(config.laser.rate),
+                                                " (rolling)" if config.laser.rolling_scan else "",
+                                                compact(config.real_time_factor) if config.real_time_factor else "max"))
     if sim.view is not None:
         rospy.loginfo(GUI_HELP)
     try:
