@@ -1,6 +1,7 @@
 #!/usr/bin/env python3
 """rostest node (sim.test): the simulator driven through ROS - /cmd_vel, bad input,
-pause/unpause/reset, and invalid parameters stopping the node with a clear message."""
+pause/unpause/reset, and invalid parameters, a spawn inside a wall and a map image past
+its budget stopping the node with a clear message (exit code 2, no traceback)."""
 import math
 import os
 import subprocess
@@ -139,10 +140,11 @@ class SimulatorIntegration(unittest.TestCase):
         self.assertAlmostEqual(x, rospy.get_param("~spawn_x"), delta=0.01)
         self.assertAlmostEqual(y, rospy.get_param("~spawn_y"), delta=0.01)
 
-    def run_simulator(self, *args):
-        """Start another simulator with bad parameters; (exit code, output)."""
+    def run_simulator(self, *args, name="bad_simulator"):
+        """Start another simulator with bad parameters; (exit code, output).  Its private
+        parameters stay on the master: each test names its own node."""
         executable = find_node("ndt2d_mapping", "simulator")[0]
-        process = subprocess.run([sys.executable, executable, "__name:=bad_simulator"] + list(args),
+        process = subprocess.run([sys.executable, executable, "__name:=" + name] + list(args),
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, timeout=60,
                                  env=dict(os.environ))
         return process.returncode, process.stdout.decode(errors="replace")
@@ -158,6 +160,29 @@ class SimulatorIntegration(unittest.TestCase):
         code, output = self.run_simulator("_world:=obstacles", "_physics_rate:=-5")
         self.assertNotEqual(code, 0)
         self.assertIn("physics_rate", output)
+
+    def test_9_spawn_inside_a_wall_is_refused(self):
+        code, output = self.run_simulator("_world:=obstacles", "_spawn_x:=5.05", "_spawn_y:=0.0",
+                                          name="simulator_in_a_wall")
+        self.assertEqual(code, 2)
+        self.assertIn("spawn (5.05, 0) in world obstacles", output)
+        self.assertIn("would start inside a wall", output)
+        self.assertIn("the nearest free spot is (", output)
+        self.assertNotIn("Traceback", output)
+
+    def test_10_a_map_image_past_its_budget_is_refused(self):
+        import tempfile
+        folder = tempfile.mkdtemp(prefix="ndt2d_huge_map_")
+        with open(os.path.join(folder, "huge.pgm"), "wb") as stream:
+            stream.write(b"P5\n20000 20000\n255\n" + bytes(1000))        # the header is enough
+        path = os.path.join(folder, "huge.yaml")
+        with open(path, "w") as stream:
+            stream.write("image: huge.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
+        code, output = self.run_simulator("_world:=" + path, name="simulator_of_a_huge_map")
+        self.assertEqual(code, 2)
+        self.assertIn(path + ": image", output)
+        self.assertIn("more than the 64,000,000 pixels a map image may have", output)
+        self.assertNotIn("Traceback", output)
 
 
 if __name__ == "__main__":
