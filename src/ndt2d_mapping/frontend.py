@@ -11,6 +11,7 @@ component that skipped it.  No rospy.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 from typing import Optional
@@ -71,13 +72,16 @@ class Outcome:
 
 
 class FrontEnd:
-    """Scans in, each handed to ``backend`` with its laser poses, or counted as skipped."""
+    """Scans in, each handed to ``backend`` with its laser poses, or counted as skipped.
+    ``lock`` (optional): held while the back end works, not while the pose source waits
+    (for tf, say), so that readers of the back end are never held up by a wait."""
 
-    def __init__(self, config: FrontEndConfig, backend, max_extent: float = math.inf):
+    def __init__(self, config: FrontEndConfig, backend, max_extent: float = math.inf, lock=None):
         self.config = config.validate()
         self.backend = backend
         self.max_extent = max_extent
         self.counters = ScanCounters()
+        self.lock = lock if lock is not None else contextlib.nullcontext()
 
     def gate(self, max_linear: float, max_angular: float) -> Optional[str]:
         """Why a scan taken while the robot moved at up to ``max_linear`` m/s and
@@ -125,7 +129,8 @@ class FrontEnd:
             reason = self.gate(*motion)
             if reason is not None:
                 return self.skip(reason)
-        return self.backend.add(scan, poses, valid)
+        with self.lock:
+            return self.backend.add(scan, poses, valid)
 
     def skip(self, reason) -> Outcome:
         return Outcome(self.counters.skip(reason))

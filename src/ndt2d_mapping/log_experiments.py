@@ -15,7 +15,9 @@ import os
 import tempfile
 from typing import Dict, List, Optional
 
+from . import reports
 from .presets import load_preset
+from .reports import rows
 from .odometry_noise import LEVELS, corrupt_log
 from .sources import open_records
 from .offline import build
@@ -58,28 +60,9 @@ def run_log(path: str, level: str, preset: str, seed: int = 1, workdir: Optional
     return row
 
 
-COLUMNS = [
-    ("scans", "scans", "{:d}"),
-    ("ate", "ATE [m]", "{:.3f}"),
-    ("ate_max", "ATE max [m]", "{:.2f}"),
-    ("relation_m", "relation [m]", "{:.3f}"),
-    ("relation_deg", "relation [°]", "{:.2f}"),
-    ("held_out", "held-out", "{:.1%}"),
-    ("loops", "loops", "{:d}"),
-    ("scans_per_second", "scans/s", "{:.0f}"),
-]
+COLUMNS = rows("scans", "ate", "ate_max", "relation_m", "relation_deg", "held_out", "loops", "scans_per_second",
+               short=True)
 
 
-def markdown_table(rows: List[Dict[str, object]]) -> str:
-    head = "| log | odometry | preset | " + " | ".join(label for _, label, _ in COLUMNS) + " |"
-    lines = [head, "|" + "---|" * (3 + len(COLUMNS))]
-    for row in rows:
-        cells = []
-        for key, _, spec in COLUMNS:
-            value = row.get(key)
-            if value is None or (isinstance(value, float) and math.isnan(value)):
-                cells.append("n/a")
-            else:
-                cells.append(spec.format(int(value) if "d}" in spec else value))
-        lines.append("| {} | {} | {} | ".format(row["log"], row["level"], row["preset"]) + " | ".join(cells) + " |")
-    return "\n".join(lines)
+def markdown_table(records: List[Dict[str, object]]) -> str:
+    return reports.markdown_table(records, [("log", "log"), ("level", "odometry"), ("preset", "preset")], COLUMNS)

@@ -28,12 +28,14 @@ class Session:
     """Build one map (or localize in one): :meth:`process` each scan with its pose source."""
 
     def __init__(self, settings: Settings, frame_id: str = "odom", loaded: Optional[LoadedMap] = None,
-                 mode: str = MAPPING):
+                 mode: str = MAPPING, lock=None):
+        """``lock``: held while the back end works on a scan (the node's, shared with its
+        publishers), not while the pose source waits."""
         self.settings = settings.validate()
         self.frame_id = frame_id
         self.mode = mode
         self.backend: Backend = make_backend(settings, mode, loaded)
-        self.frontend = FrontEnd(settings.frontend, self.backend, settings.cells.max_extent)
+        self.frontend = FrontEnd(settings.frontend, self.backend, settings.cells.max_extent, lock)
         self.counters = ScanCounters()        # scans skipped before the front end (the node's queue)
         self._loaded_path = np.asarray(loaded.trajectory, dtype=float).reshape(-1, 3) \
             if loaded is not None and mode == MAPPING else np.zeros((0, 3))
@@ -43,15 +45,16 @@ class Session:
         self.last: Optional[Outcome] = None
 
     @classmethod
-    def open(cls, settings: Settings, map_file: str = "", mode: str = MAPPING, frame_id: str = "odom") -> "Session":
+    def open(cls, settings: Settings, map_file: str = "", mode: str = MAPPING, frame_id: str = "odom",
+             lock=None) -> "Session":
         """A new map, or the one in ``map_file`` continued (mode mapping: same cell_size
         and cell_update required) or localized in (mode localization)."""
         if not map_file:
-            return cls(settings, frame_id, None, mode)
+            return cls(settings, frame_id, None, mode, lock)
         loaded = load_map(map_file, expect=settings if mode == MAPPING else None)
         if mode == LOCALIZATION:
-            return cls(settings, frame_id, loaded, mode)
-        return cls(settings, loaded.frame_id or frame_id, loaded, mode)
+            return cls(settings, frame_id, loaded, mode, lock)
+        return cls(settings, loaded.frame_id or frame_id, loaded, mode, lock)
 
     # ------------------------------------------------------------------ scans
     def process(self, scan, source: Optional[PoseSource]) -> Outcome:

@@ -12,44 +12,18 @@ import argparse
 import json
 import math
 import sys
-from typing import Dict, List
+from typing import Dict
 
 from ..errors import ConfigError, LogFormatError, MapFileError, TrajectoryError, WorldError
 from .common import json_safe
 from ..presets import DEFAULT_PRESET, load_preset
+from ..reports import rows, text_table
 
-# (key, label, format) of the ground-truth table.
-TRUTH_ROWS = [
-    ("cells", "cells (drawn)", "{:,d}"),
-    ("precision_5cm", "cell means within 0.05 m of a surface", "{:.1%}"),
-    ("precision_10cm", "cell means within 0.10 m of a surface", "{:.1%}"),
-    ("mean_distance", "mean distance of a cell mean to a surface", "{:.3f} m"),
-    ("p95_distance", "95th percentile of that distance", "{:.3f} m"),
-    ("coverage", "visible surface inside some 3-sigma ellipse", "{:.1%}"),
-    ("orientation_error_deg", "median orientation error of elongated cells", "{:.2f} deg"),
-    ("ghosts", "cells with no true surface inside (ghosts)", "{:.1%}"),
-    ("map_bytes", "map bytes", "{:,d}"),
-    ("occupancy_bytes", "0.05 m occupancy grid of the same area, bytes", "{:,d}"),
-    ("memory_ratio", "occupancy grid / map", "{:.1f}x"),
-]
-HELD_OUT_ROWS = [
-    ("points", "held-out points (odd scans)", "{:,d}"),
-    ("inside_share", "inside some cell's 3-sigma ellipse", "{:.1%}"),
-    ("mean_score", "mean NDT score exp(-d^2/2)", "{:.3f}"),
-]
-
-
-def table(values: Dict[str, float], rows: List[tuple], title: str = "") -> str:
-    width = max(len(label) for _, label, _ in rows)
-    lines = [title] if title else []
-    for key, label, fmt in rows:
-        value = values.get(key)
-        if value is None or (isinstance(value, float) and math.isnan(value)):
-            text = "n/a"
-        else:
-            text = fmt.format(int(value) if "d}" in fmt else value)
-        lines.append("  {:<{w}}  {:>12}".format(label, text, w=width))
-    return "\n".join(lines)
+# (key, label, format) of the ground-truth and held-out tables.
+TRUTH_ROWS = rows("cells", "precision_5cm", "precision_10cm", "mean_distance", "p95_distance", "coverage",
+                  "orientation_error_deg", "ghosts", "map_bytes", "occupancy_bytes", "memory_ratio")
+HELD_OUT_ROWS = rows("points", "inside_share", "mean_score")
+table = text_table
 
 
 def trajectory_report(evaluation) -> str:

@@ -10,31 +10,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import multiprocessing
 import os
 import sys
 import time
 from typing import Dict, List
 
+from .. import reports
+from ..reports import formatted, rows
 from ..resources import package_path
 from ..experiments import ODOMETRY, PRESETS, WORLDS, run_mapping
 
 DOC = package_path("docs", "experiments.md")
-COLUMNS = [
-    ("route_time", "time [s]", "{:.0f}"),
-    ("cells", "cells", "{:d}"),
-    ("precision_5cm", "≤5 cm", "{:.1%}"),
-    ("precision_10cm", "≤10 cm", "{:.1%}"),
-    ("mean_distance", "mean [m]", "{:.3f}"),
-    ("p95_distance", "p95 [m]", "{:.3f}"),
-    ("coverage", "coverage", "{:.1%}"),
-    ("orientation_error_deg", "orient. [°]", "{:.2f}"),
-    ("ghosts", "ghosts", "{:.1%}"),
-    ("memory_ratio", "grid/map bytes", "{:.1f}×"),
-    ("ate", "ATE [m]", "{:.3f}"),
-    ("loops_closed", "loops", "{:d}"),
-]
+COLUMNS = rows("route_time", "cells", "precision_5cm", "precision_10cm", "mean_distance", "p95_distance", "coverage",
+               "orientation_error_deg", "ghosts", "memory_ratio", "ate", "loops_closed", short=True)
 THESIS_PRESETS = ("thesis_unconstrained", "thesis_constrained", "thesis_stationary")
 # The default set of runs: the thesis's presets with perfect odometry (the true pose, as
 # Gazebo's diff drive plugin reports it by default: the thesis's setting), known_poses and
@@ -58,21 +47,10 @@ def _run(job) -> Dict[str, object]:
     return row
 
 
-def fmt(value, spec: str) -> str:
-    if value is None or (isinstance(value, float) and math.isnan(value)):
-        return "n/a"
-    return spec.format(int(value) if "d}" in spec else value)
-
-
-def markdown_table(rows: List[Dict[str, object]]) -> str:
-    head = "| world | preset | odometry | motion | " + " | ".join(label for _, label, _ in COLUMNS) + " |"
-    rule = "|" + "---|" * (4 + len(COLUMNS))
-    lines = [head, rule]
-    for row in rows:
-        motion = "stop and scan" if row["stop_and_scan"] else "continuous"
-        lines.append("| {} | {} | {} | {} | ".format(row["world"], row["preset"], row["odometry"], motion)
-                     + " | ".join(fmt(row.get(key), spec) for key, _, spec in COLUMNS) + " |")
-    return "\n".join(lines)
+def markdown_table(records: List[Dict[str, object]]) -> str:
+    records = [dict(r, motion="stop and scan" if r["stop_and_scan"] else "continuous") for r in records]
+    return reports.markdown_table(records, [("world", "world"), ("preset", "preset"), ("odometry", "odometry"),
+                                            ("motion", "motion")], COLUMNS)
 
 
 def findings(rows: List[Dict[str, object]]) -> List[str]:
@@ -85,8 +63,8 @@ def findings(rows: List[Dict[str, object]]) -> List[str]:
         if u and c:
             doubled = u["ghosts"] > c["ghosts"] and u["precision_10cm"] < c["precision_10cm"]
             out.append("- **{}**: unconstrained vs constrained - ghosts {} vs {}, within 10 cm {} vs {}: {}".format(
-                world, fmt(u["ghosts"], "{:.1%}"), fmt(c["ghosts"], "{:.1%}"), fmt(u["precision_10cm"], "{:.1%}"),
-                fmt(c["precision_10cm"], "{:.1%}"),
+                world, formatted(u["ghosts"], "{:.1%}"), formatted(c["ghosts"], "{:.1%}"), formatted(u["precision_10cm"], "{:.1%}"),
+                formatted(c["precision_10cm"], "{:.1%}"),
                 "the thesis's doubled walls while rotating show, and the constraints remove them" if doubled
                 else "the thesis's finding does NOT show here"))
         if s and c:
@@ -95,31 +73,31 @@ def findings(rows: List[Dict[str, object]]) -> List[str]:
             wins = sum(1 for k, high in contest if (s[k] >= c[k] - 1e-9 if high else s[k] <= c[k] + 1e-9))
             out.append("  - stationary vs constrained: within 5 cm {} vs {}, p95 {} vs {} m, ghosts {} vs {}; as good or "
                        "better on {} of 4 accuracy scores, at {} s of mapping instead of {} s".format(
-                           fmt(s["precision_5cm"], "{:.1%}"), fmt(c["precision_5cm"], "{:.1%}"),
-                           fmt(s["p95_distance"], "{:.3f}"), fmt(c["p95_distance"], "{:.3f}"),
-                           fmt(s["ghosts"], "{:.1%}"), fmt(c["ghosts"], "{:.1%}"), wins,
-                           fmt(s["route_time"], "{:.0f}"), fmt(c["route_time"], "{:.0f}")))
+                           formatted(s["precision_5cm"], "{:.1%}"), formatted(c["precision_5cm"], "{:.1%}"),
+                           formatted(s["p95_distance"], "{:.3f}"), formatted(c["p95_distance"], "{:.3f}"),
+                           formatted(s["ghosts"], "{:.1%}"), formatted(c["ghosts"], "{:.1%}"), wins,
+                           formatted(s["route_time"], "{:.0f}"), formatted(c["route_time"], "{:.0f}")))
         if d and s:
             tolerance = 0.01
             keys = ("precision_10cm", "coverage")
             matches = all(d[k] >= s[k] - tolerance for k in keys) and d["ghosts"] <= s["ghosts"] + tolerance
             out.append("  - known_poses (driving continuously) vs stationary: within 10 cm {} vs {}, coverage {} vs {}, "
                        "ghosts {} vs {}, time {} s vs {} s: {}".format(
-                           fmt(d["precision_10cm"], "{:.1%}"), fmt(s["precision_10cm"], "{:.1%}"),
-                           fmt(d["coverage"], "{:.1%}"), fmt(s["coverage"], "{:.1%}"), fmt(d["ghosts"], "{:.1%}"),
-                           fmt(s["ghosts"], "{:.1%}"), fmt(d["route_time"], "{:.0f}"), fmt(s["route_time"], "{:.0f}"),
+                           formatted(d["precision_10cm"], "{:.1%}"), formatted(s["precision_10cm"], "{:.1%}"),
+                           formatted(d["coverage"], "{:.1%}"), formatted(s["coverage"], "{:.1%}"), formatted(d["ghosts"], "{:.1%}"),
+                           formatted(s["ghosts"], "{:.1%}"), formatted(d["route_time"], "{:.0f}"), formatted(s["route_time"], "{:.0f}"),
                            "matches or beats it (tolerance 1 point)" if matches else "does NOT match it"))
             if d["precision_5cm"] < s["precision_5cm"] - tolerance:
                 out.append("    (within 5 cm known_poses is lower: {} vs {}; see the note on corner cells)".format(
-                    fmt(d["precision_5cm"], "{:.1%}"), fmt(s["precision_5cm"], "{:.1%}")))
+                    formatted(d["precision_5cm"], "{:.1%}"), formatted(s["precision_5cm"], "{:.1%}")))
         for odometry in ("world", "none", "ideal", "low", "moderate", "realistic", "bad"):
             k, slam = by.get((world, "known_poses", odometry)), by.get((world, "default", odometry))
             if k and slam:
                 out.append("  - {} odometry: known_poses (the odometry trusted) within 10 cm {}, ghosts {}, ATE {} m; "
                            "default (SLAM) within 10 cm {}, ghosts {}, ATE {} m, {} loop closures".format(
-                               odometry, fmt(k["precision_10cm"], "{:.1%}"), fmt(k["ghosts"], "{:.1%}"),
-                               fmt(k["ate"], "{:.3f}"), fmt(slam["precision_10cm"], "{:.1%}"),
-                               fmt(slam["ghosts"], "{:.1%}"), fmt(slam["ate"], "{:.3f}"), slam["loops_closed"]))
+                               odometry, formatted(k["precision_10cm"], "{:.1%}"), formatted(k["ghosts"], "{:.1%}"),
+                               formatted(k["ate"], "{:.3f}"), formatted(slam["precision_10cm"], "{:.1%}"),
+                               formatted(slam["ghosts"], "{:.1%}"), formatted(slam["ate"], "{:.3f}"), slam["loops_closed"]))
     return out
 
 

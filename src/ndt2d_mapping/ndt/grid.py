@@ -9,16 +9,12 @@ from typing import Dict, Optional
 
 import numpy as np
 
+from . import keys as cell_keys_module
 from .cells import (MAX_CELL_INDEX, CellArrays, GridCell, NDTConfig, covariance_from_axes, least_squares_angle,
                     stddevs_along, sym2_eig)
 
-# Keys stay below 2^42, so they can be computed exactly in float64 (one matrix-vector
-# product per scan) before conversion; max_extent / cell_size must stay below _OFFSET.
-_OFFSET = MAX_CELL_INDEX
-_SHIFT = 21
-_MASK = (1 << _SHIFT) - 1
-_KEY_WEIGHTS = np.array([float(1 << _SHIFT), 1.0])
-_KEY_BASE = float((_OFFSET << _SHIFT) + _OFFSET)
+# Cell keys: ndt.keys (max_extent / cell_size must stay below its OFFSET, MAX_CELL_INDEX).
+assert cell_keys_module.OFFSET == MAX_CELL_INDEX
 # split_mixed_cells: a cell is mixed when its mean lies farther than 3 sigma (squared
 # Mahalanobis distance 9) from every quarter's distribution (separate objects), or when
 # it is over 3 times as thick across as its quarters on average and thicker than 3
@@ -29,7 +25,7 @@ MIXED_THICKNESS_RATIO = 3.0
 
 def _index_of(keys: np.ndarray) -> np.ndarray:
     """(K, 2) integer cell indices (ix, iy) of cell ``keys``."""
-    return np.column_stack([(keys >> _SHIFT) - _OFFSET, (keys & _MASK) - _OFFSET])
+    return cell_keys_module.unpack(keys)
 
 
 def _sample_moments(n, sx, sy, sxx, sxy, syy):
@@ -148,7 +144,7 @@ class NDTGrid:
         return slots
 
     def slot_of(self, ix: int, iy: int) -> Optional[int]:
-        key = ((ix + _OFFSET) << _SHIFT) | (iy + _OFFSET)
+        key = int(cell_keys_module.pack(np.array([[ix, iy]]))[0])
         pos = int(np.searchsorted(self._index_keys, key))
         if pos < len(self._index_keys) and self._index_keys[pos] == key:
             return int(self._index_slots[pos])
@@ -175,7 +171,7 @@ class NDTGrid:
         size = self.config.cell_size
         scaled = points / size                   # floor(p / size), exactly as ReferenceGrid bins
         floored = np.floor(scaled)
-        keys = (floored @ _KEY_WEIGHTS + _KEY_BASE).astype(np.int64)
+        keys = cell_keys_module.pack_floored(floored)
         count = len(keys)
         split = self.config.split_mixed_cells
         exact = self.config.cell_update == "exact"
@@ -468,7 +464,7 @@ class NDTGrid:
         index = np.asarray(state["index"], dtype=np.int64).reshape(-1, 2)
         c = len(index)
         grid._grow(c)
-        keys = ((index[:, 0] + _OFFSET) << _SHIFT) | (index[:, 1] + _OFFSET)
+        keys = cell_keys_module.pack(index)
         if len(np.unique(keys)) != c:
             raise ValueError("duplicate cell indices")
         grid._keys[:c] = keys

@@ -21,6 +21,7 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from . import keys as cell_keys
 from .cells import CellArrays
 
 
@@ -44,7 +45,7 @@ class CellLookup:
 
     @staticmethod
     def _keys(index: np.ndarray) -> np.ndarray:
-        return (index[:, 0].astype(np.int64) + (1 << 30)) * (1 << 31) + (index[:, 1].astype(np.int64) + (1 << 30))
+        return cell_keys.pack(index)
 
     def min_mahalanobis2(self, points: np.ndarray) -> np.ndarray:
         """(N,) the smallest squared Mahalanobis distance from each point to the cells of

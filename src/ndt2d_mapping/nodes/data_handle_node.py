@@ -163,11 +163,11 @@ class LaserHandler:
 class Robot:
     """The node: tf lookups for the pose source, its inputs, the worker, the services."""
 
-    def __init__(self, session: Session, config):
+    def __init__(self, session: Session, config, lock: threading.Lock):
         self.session = session
         self.config = config
         node = config.node
-        self.lock = threading.Lock()                  # the session: the worker writes, the outputs read
+        self.lock = lock              # the session's back end: the worker writes (session.process), the outputs read
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(TF_CACHE_TIME))
         self.tf_listener = CheckedTransformListener(self.tf_buffer)
         self.tracker = OdometryTracker(config.frontend.max_odom_jump)
@@ -251,8 +251,8 @@ class Robot:
             try:
                 scan = conversions.scan_from_msg(msg)
                 self.laser_frame = scan.frame_id
+                outcome = self.session.process(scan, self.source)       # takes the lock for the back end
                 with self.lock:
-                    outcome = self.session.process(scan, self.source)
                     if outcome.pose is not None:
                         self.pose = outcome.pose
                         self.map_to_odom = tuple(float(v) for v in self.session.backend.map_to_odom)
@@ -458,13 +458,14 @@ def main():
     try:
         config = read_settings()
         node = config.node
-        session = Session.open(config, node.map_file, node.mode, node.map_frame)
+        lock = threading.Lock()
+        session = Session.open(config, node.map_file, node.mode, node.map_frame, lock)
         if node.map_file:
             rospy.loginfo("{} the map {} ({} cells{})".format(
                 "localizing in" if node.mode == LOCALIZATION else "continuing", node.map_file, len(session.grid),
                 ", {} keyframes".format(session.statistics().get("slam", {}).get("keyframes", 0))
                 if node.mode != LOCALIZATION else ""))
-        robot = Robot(session, config)
+        robot = Robot(session, config, lock)
     except (ConfigError, MapFileError) as error:
         rospy.logfatal(str(error))
         sys.exit(2)

@@ -38,6 +38,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..settings import check, knob
+from ..ndt import keys as cell_keys
 from ..ndt.score import Evaluation, NDTTarget
 
 # Chi-square 99.9 % quantile with 3 degrees of freedom: the prior's consistency gate.
@@ -546,8 +547,7 @@ def voxel_indices(points: np.ndarray, size: float, max_points: Optional[int] = N
     points = np.asarray(points, dtype=float).reshape(-1, 2)
     index = np.arange(len(points))
     if len(points) and size > 0:
-        keys = np.floor(points / size).astype(np.int64)
-        _, first = np.unique(keys[:, 0] * 4_000_003 + keys[:, 1], return_index=True)
+        _, first = np.unique(cell_keys.point_keys(points, size), return_index=True)
         index = np.sort(first)
     if max_points is not None and len(index) > max_points:
         index = index[np.linspace(0, len(index) - 1, max_points).astype(np.int64)]
