@@ -18,7 +18,35 @@ from ndt2d_mapping.commands import robustness as command
 from ndt2d_mapping.odometry_noise import BAD, PR_BAD, corrupt_log, pr_model
 from ndt2d_mapping.trajectory import read_tum
 
-from test_build_map import HALF, SCANS, room_footprint, room_log
+from ndt2d_mapping.sim.world import Footprint
+
+from test_carmen import flaser_line, odom_line, param_line, square_room_ranges, write_log
+
+# A square room of inner faces at x, y = ±HALF, scanned from a circle (as test_build_map's
+# room, without its rosbag imports: these tests need no ROS).
+HALF, MOUNT, SCANS = 2.25, 0.3, 30
+
+
+def room_footprint() -> Footprint:
+    h, t = HALF, 1.0
+    boxes = [(-h - t, -h - t, -h, h + t), (h, -h - t, h + t, h + t), (-h - t, -h - t, h + t, -h), (-h - t, h, h + t, h + t)]
+    return Footprint(polygons=[np.array([[a, b], [c, b], [c, d], [a, d]], dtype=float) for a, b, c, d in boxes],
+                     circles=np.zeros((0, 3)))
+
+
+def room_log(path) -> str:
+    """A corrected log: FLASER x y θ the laser's pose round a 0.8 m circle, odom_x … the
+    robot's centre MOUNT behind it, ranges to the room's walls."""
+    k = np.arange(SCANS)
+    phi = 2 * math.pi * k / SCANS
+    poses = np.column_stack([0.8 * np.cos(phi), 0.8 * np.sin(phi), phi + math.pi / 2 + 0.3 * np.sin(3 * phi)])
+    angles = np.radians(np.arange(-90, 91))
+    lines = [param_line("robot_frontlaser_offset", MOUNT), param_line("robot_front_laser_max", "81.9")]
+    for i, pose in enumerate(poses):
+        robot = (pose[0] - MOUNT * math.cos(pose[2]), pose[1] - MOUNT * math.sin(pose[2]), pose[2])
+        lines.append(odom_line(robot, 0.2, 0.1, 1000.0 + 0.1 * i - 0.01))
+        lines.append(flaser_line(square_room_ranges(pose, angles, HALF), pose, robot, 1000.0 + 0.1 * i))
+    return write_log(path, lines)
 
 
 def matrix(pose):
@@ -65,6 +93,7 @@ def test_a_run_scores_as_an_independent_computation(tmp_path):
     relation_m, relation_deg = independent_relation_k1(reference, odometry)
     assert row["relation_m"] == pytest.approx(relation_m, rel=1e-5)
     assert row["relation_deg"] == pytest.approx(relation_deg, rel=1e-5)
+    assert row["odometry_relation_m"] == pytest.approx(relation_m, rel=1e-5)      # the estimate is the odometry
     assert row["class"] == "bad" and row["target"] == 0.5 and row["success"] == (ate < 0.5)
     assert row["scans_per_second"] > 0 and row["loops"] == 0
 
@@ -153,3 +182,27 @@ def test_the_command_writes_rows_grids_docs_and_compares(tmp_path, capsys):
     assert command.main(argv[:-2] + ["--no-figures", "--compare", str(tmp_path / "baseline.json")]) == 0
     assert "| room | moderate | " in capsys.readouterr().out
     assert command.main(["--logs", str(tmp_path / "missing.log")]) == 2
+
+
+def test_a_run_that_raises_is_a_failure_and_resume_keeps_finished_runs(tmp_path, capsys, monkeypatch):
+    log = room_log(tmp_path / "room.log")
+
+    def broken(raw_path, pose_mode, preset=rb.DEFAULT_PRESET):
+        raise RuntimeError("\nIndeterminate linear system detected while working near variable\n339 (Symbol: 339).")
+    monkeypatch.setattr(rb, "map_log", broken)
+    row = rb.run_job(rb.Job(log, "moderate", 0))
+    assert row["error"].startswith("RuntimeError in the mapping: Indeterminate linear system") and not row["success"]
+    assert math.isnan(row["ate"]) and row["odometry_ate"] > 0
+    monkeypatch.undo()
+    out = tmp_path / "out"
+    argv = ["--logs", log, "--seeds", "2", "--models", "moderate", "--jobs", "1", "--output", str(out),
+            "--preset", "known_poses", "--no-figures"]
+    assert command.main(["--logs", log, "--seeds", "1", "--models", "moderate", "--jobs", "1", "--output", str(out),
+                         "--preset", "known_poses"]) == 0
+    assert len(open(str(out / "rows.jsonl")).read().splitlines()) == 1 and (out / "tiles" / "room_moderate_0.npz").exists()
+    capsys.readouterr()
+    assert command.main(argv + ["--resume"]) == 0          # seeds 0, 1: seed 0 is kept, seed 1 runs
+    err = capsys.readouterr().err
+    assert "1 runs done before (--resume), 1 to go" in err and "seed 1" in err and "seed 0 " not in err
+    saved = json.load(open(str(out / "results.json")))
+    assert [r["seed"] for r in saved["rows"]] == [0, 1] and saved["cells"][0]["runs"] == 2

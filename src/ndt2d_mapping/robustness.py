@@ -199,6 +199,10 @@ def run_job(job: Job, preset: str = DEFAULT_PRESET, workdir: Optional[str] = Non
     except (LogFormatError, TrajectoryError, ValueError, np.linalg.LinAlgError) as error:
         row["error"] = "{}: {}".format(type(error).__name__, error)
         return row
+    except Exception as error:  # noqa: BLE001 - a run the mapping itself gave up on is a failed run, not the end
+        lines = [line.strip() for line in str(error).strip().splitlines() if line.strip()]
+        row["error"] = "{} in the mapping: {}".format(type(error).__name__, " ".join(lines[:2])[:200])
+        return row
     first, pooled = result.relations[0], result.relations[-1]
     row.update(ate=result.absolute.rmse, ate_max=result.absolute.max, relation_m=first.translation_mean,
                relation_deg=first.rotation_mean_deg, relation_all_m=pooled.translation_mean,
@@ -364,3 +368,16 @@ def json_safe(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
+
+
+def save_tile(path: str, tile: Dict[str, object]) -> None:
+    """A run's tile as a small .npz (for ``--resume``)."""
+    ellipses = tile["ellipses"]
+    np.savez_compressed(path, mean=ellipses.mean, sigma=ellipses.sigma, beta=ellipses.beta,
+                        estimate_xy=tile["estimate_xy"], truth_xy=tile["truth_xy"])
+
+
+def load_tile(path: str) -> Dict[str, object]:
+    with np.load(path) as data:
+        return {"ellipses": Ellipses(data["mean"], data["sigma"], data["beta"]),
+                "estimate_xy": data["estimate_xy"], "truth_xy": data["truth_xy"]}

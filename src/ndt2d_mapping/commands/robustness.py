@@ -61,25 +61,69 @@ def _run(job: rb.Job) -> Dict[str, object]:
     return row
 
 
-def run_all(jobs: Sequence[rb.Job], processes: int, preset: str, scans: Dict[str, int]) -> List[Dict[str, object]]:
+def _key(row) -> tuple:
+    return row["log"], row["model"], int(row["seed"])
+
+
+def _tile_path(folder: str, row) -> str:
+    return os.path.join(folder, "tiles", "{}_{}_{}.npz".format(*_key(row)))
+
+
+def load_done(folder: str) -> List[Dict[str, object]]:
+    """The rows an interrupted run of ``folder`` finished (rows.jsonl), with their tiles."""
+    path = os.path.join(folder, "rows.jsonl")
+    rows = []
+    if os.path.exists(path):
+        with open(path) as stream:
+            for line in stream:
+                if line.strip():
+                    row = json.loads(line)
+                    for key in ("ate", "ate_max", "relation_m", "relation_deg", "relation_all_m", "relation_all_deg",
+                                "odometry_ate", "odometry_relation_m", "odometry_relation_deg", "scans_per_second"):
+                        if row.get(key) is None:
+                            row[key] = math.nan
+                    tile = _tile_path(folder, row)
+                    if os.path.exists(tile):
+                        row["_tile"] = rb.load_tile(tile)
+                    rows.append(row)
+    return rows
+
+
+def run_all(jobs: Sequence[rb.Job], processes: int, preset: str, scans: Dict[str, int],
+            folder: Optional[str] = None, done_rows: Sequence[Dict[str, object]] = ()) -> List[Dict[str, object]]:
     """Every job, ``processes`` at a time (1: in this process); progress and an ETA,
-    weighted by the logs' scan counts, on stderr."""
+    weighted by the logs' scan counts, on stderr.  Each finished row is appended to
+    ``folder``/rows.jsonl (its tile to tiles/), so that ``--resume`` can go on after an
+    interruption; jobs with a row in ``done_rows`` are not run again."""
     from ..progress import Progress
 
-    total = sum(scans.get(job.log, 1) for job in jobs)
+    finished = {_key(r): r for r in done_rows}
+    todo = [job for job in jobs if (rb.log_name(job.log), job.model, job.seed) not in finished]
+    total = sum(scans.get(job.log, 1) for job in todo)
     bar = Progress("robustness", total, unit=" scans")
-    rows: List[Dict[str, object]] = []
+    rows: List[Dict[str, object]] = [r for r in done_rows
+                                     if any((rb.log_name(j.log), j.model, j.seed) == _key(r) for j in jobs)]
     done = 0
     started = time.monotonic()
+    if folder:
+        os.makedirs(os.path.join(folder, "tiles"), exist_ok=True)
+    if rows:
+        print("robustness: {} runs done before (--resume), {} to go".format(len(rows), len(todo)), file=sys.stderr)
+    jobs, count = todo, len(rows) + len(todo)
 
     def report(row, job):
         nonlocal done
+        if folder:
+            with open(os.path.join(folder, "rows.jsonl"), "a") as stream:
+                stream.write(json.dumps(rb.json_safe({k: v for k, v in row.items() if not k.startswith("_")})) + "\n")
+            if row.get("_tile"):
+                rb.save_tile(_tile_path(folder, row), row["_tile"])
         done += scans.get(job.log, 1)
         elapsed = time.monotonic() - started
         eta = elapsed / done * (total - done) if done else 0.0
         print("  [{}/{}] {:<16} {:<12} seed {:<3} ATE {:>8} m, relation {:>7} m / {:>6} deg, {:>4} scans/s{}  "
               "(elapsed {:.0f} min, eta {:.0f} min)".format(
-                  len(rows), len(jobs), row["log"], row["model"], row["seed"], rb._fmt(row["ate"], "{:.3f}"),
+                  len(rows), count, row["log"], row["model"], row["seed"], rb._fmt(row["ate"], "{:.3f}"),
                   rb._fmt(row["relation_m"], "{:.4f}"), rb._fmt(row["relation_deg"], "{:.3f}"),
                   rb._fmt(row["scans_per_second"], "{:.0f}"), "  ERROR " + row["error"] if row.get("error") else "",
                   elapsed / 60, eta / 60), file=sys.stderr, flush=True)
@@ -101,21 +145,12 @@ def run_all(jobs: Sequence[rb.Job], processes: int, preset: str, scans: Dict[str
                 rows.append(row)
                 report(row, ordered[index])
     bar.close()
-    key = {(j.log, j.model, j.seed): i for i, j in enumerate(jobs)}
-    rows.sort(key=lambda r: key.get((_path_of(jobs, r), r["model"], r["seed"]), 0))
     return rows
 
 
 def _indexed(item):
     index, job = item
     return index, _run(job)
-
-
-def _path_of(jobs: Sequence[rb.Job], row) -> str:
-    for job in jobs:
-        if rb.log_name(job.log) == row["log"]:
-            return job.log
-    return ""
 
 
 # ------------------------------------------------------------------ the pictures
@@ -346,6 +381,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--output", default=DEFAULT_OUTPUT,
                    help="folder for results.json, results.csv and the map grids (default: %(default)s)")
     p.add_argument("--json", help="also write the JSON here (e.g. docs/robustness_baseline.json)")
+    p.add_argument("--resume", action="store_true",
+                   help="go on with an interrupted run of the same --output: its finished runs (rows.jsonl) are kept")
     p.add_argument("--compare", metavar="OLD_JSON", help="print the change per log x model against this run")
     p.add_argument("--no-figures", action="store_true", help="draw no map grids")
     p.add_argument("--write-docs", action="store_true",
@@ -397,7 +434,12 @@ def main(argv=None) -> int:
     scans = {log: rb.count_scans(log) for log in logs}
     print("robustness: {} runs ({} logs, seeds {}, models {}), {} at a time".format(
         len(jobs), len(logs), ", ".join(str(s) for s in seeds), ", ".join(models), args.jobs), file=sys.stderr)
-    rows = run_all(jobs, args.jobs, args.preset, scans)
+    done_rows = load_done(args.output) if args.resume else []
+    if not args.resume and os.path.exists(os.path.join(args.output, "rows.jsonl")):
+        os.remove(os.path.join(args.output, "rows.jsonl"))
+    rows = run_all(jobs, args.jobs, args.preset, scans, args.output, done_rows)
+    order = {(rb.log_name(j.log), j.model, j.seed): i for i, j in enumerate(jobs)}
+    rows.sort(key=lambda r: order.get(_key(r), len(order)))
     wall = time.monotonic() - started
     cells = rb.summarise(rows, models)
     floor = rb.floors(rows)
