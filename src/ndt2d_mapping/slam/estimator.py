@@ -23,7 +23,8 @@ from .. import se2
 from .keyframes import Keyframe, KeyframeConfig, KeyframeStore
 from .loop_closure import LoopCandidate, LoopCloser, LoopConfig
 from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match, unskew, voxel_filter, voxel_indices
-from .motion import MotionConfig, predict
+from .motion import MotionConfig, MotionPrior
+from .registration import register
 from .pose_graph import LOOP, ODOMETRY, PoseGraph, covariance_to_local
 
 # How a scan's pose was found.
@@ -83,6 +84,9 @@ class SlamEstimator:
         self.keyframe_config: KeyframeConfig = settings.keyframes.validate()
         self.loop_config: LoopConfig = settings.loop_closure.validate()
         self.motion: MotionConfig = settings.motion.validate()
+        self.motion_prior = MotionPrior(self.motion)
+        self._floor = (self.motion.stddev_xy, self.motion.stddev_yaw)
+        self._typical_score = 0.5              # running mean of good matches' correlative scores
         self.settings = settings
         self.keyframes = KeyframeStore(self.keyframe_config.resolution, self.keyframe_config.max_points)
         self.graph = PoseGraph(kernel=self.loop_config.kernel)
@@ -180,7 +184,9 @@ class SlamEstimator:
 
     def _predict(self, stamp: float, odom: Optional[np.ndarray]) -> Tuple[np.ndarray, Prior]:
         elapsed = stamp - self._last_stamp if self._last_stamp is not None else 0.0
-        prediction, sxy, syaw = predict(self.motion, self._last_pose, self._last_odom, odom, self._velocity, elapsed)
+        prediction, sxy, syaw, floor = self.motion_prior.predict(self._last_pose, self._last_odom, odom,
+                                                                 self._velocity, elapsed)
+        self._floor = floor
         return prediction, Prior.diagonal(prediction, sxy, syaw)
 
     def _estimate(self, points: np.ndarray, odom, prediction: np.ndarray, prior: Prior,
@@ -198,21 +204,7 @@ class SlamEstimator:
         index = self._query_index(points)
         query = points[index]
         query_times = None if times is None else times[index]
-        sxy = math.sqrt(prior.covariance[0, 0])
-        syaw = math.sqrt(prior.covariance[2, 2])
-        confident = sxy <= 0.1 and syaw <= math.radians(3.0)
-        fine = [len(self.local_map.levels) - 1]
-        # Odometry first: from the prediction (the fine level alone when it is close).
-        result = match(self.local_map, query, prediction, prior, self.matcher, levels=fine if confident else None,
-                       times=query_times)
-        if not result.success:
-            # Then the whole basin: every level and headings around the prediction; the
-            # better of the two by the final score (a heading search alone can prefer a
-            # wrong heading, so it never replaces a good match from the prediction).
-            searched = match(self.local_map, query, prediction, prior, self.matcher,
-                             search_yaw=max(3 * syaw, math.radians(10.0)), times=query_times)
-            if searched.success and (not result.success or searched.score > result.score):
-                result = searched
+        result = register(self.local_map, query, prior, cfg, self._typical_score, query_times)
         self.stats.matching_time += time.perf_counter() - started
         self.stats.iterations += result.iterations
         if result.degenerate:
@@ -223,6 +215,8 @@ class SlamEstimator:
             self.stats.score_sum += result.score
             self.stats.last_score = result.score
             self._last_status = MATCHED
+            self._typical_score += 0.1 * (result.search_score - self._typical_score)
+            self.motion_prior.learn(prediction, result.pose, self._floor, odom is not None and self._last_odom is not None)
             return ScanEstimate(result.pose, MATCHED, result)
         self.stats.failed[result.reason] = self.stats.failed.get(result.reason, 0) + 1
         self._last_status = FAILED
@@ -314,7 +308,7 @@ class SlamEstimator:
         points = self.keyframes.points_in_map(self.graph.poses, window)
         centre = self.graph.poses[count - 1] if around is None else around
         points = points[np.hypot(points[:, 0] - centre[0], points[:, 1] - centre[1]) <= self.keyframe_config.local_map_radius]
-        self.local_map = LocalMap(voxel_filter(points, self.matcher.query_resolution), self.matcher)
+        self.local_map = LocalMap(voxel_filter(points, self.matcher.query_resolution), self.matcher, around=centre)
 
     # ------------------------------------------------------------------ saving and continuing
     def state(self) -> Dict[str, object]:

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional, Sequence, Tuple
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -89,10 +89,32 @@ class MatcherConfig:
                             "the pose", "rad", gt=0)
     skew_correction: bool = knob(False, "a sweeping laser's keyframes: also estimate a yaw-rate error of the motion "
                                  "the scan was de-skewed with and remove it before the points join the map")
+    # The correlative search that finds each scan's pose before NDT refines it (correlative.py).
+    search_resolution: float = knob(0.1, "correlative search: the likelihood raster's pixel (the finest "
+                                    "translation step)", "m", gt=0)
+    search_levels: int = knob(2, "... its coarse levels (the coarsest step is 2^levels pixels)", ge=0, le=4)
+    search_sigma: float = knob(0.1, "... the likelihood's standard deviation around a map point", "m", gt=0)
+    search_radius: float = knob(30.0, "... the raster covers the local map this far around the robot", "m", gt=0)
+    search_points: int = knob(150, "... scan points scored (a subset of the matched ones)", ge=20)
+    search_window_xy: Tuple[float, ...] = knob((0.5, 2.0), "... translation window around the prediction: at "
+                                               "least, at most (3 sigma of the motion prior in between) [m]",
+                                               gt=0, length=2)
+    search_window_yaw: Tuple[float, ...] = knob((math.radians(25.0), math.pi), "... heading window: at least, "
+                                                "at most [rad]", gt=0, le=math.pi, length=2)
+    search_widen_below: float = knob(0.6, "a best score below this fraction of the recent good matches' widens "
+                                     "the window (twice as large, up to its maximum) and searches again",
+                                     ge=0, le=1)
+    search_prior_softness: float = knob(3.0, "scores are weighed by the heavy-tailed (1 + m^2 / 3)^(-3 / k^2), m "
+                                        "the Mahalanobis distance to the prediction under the motion prior: this k "
+                                        "(larger: a weaker prior)", gt=0)
 
     def check(self) -> None:
         if self.grids not in (1, 2, 4):
             raise ConfigError("parameter '@grids' must be 1, 2 or 4, got {!r}".format(self.grids))
+        for name in ("search_window_xy", "search_window_yaw"):
+            low, high = getattr(self, name)
+            if low > high:
+                raise ConfigError("parameter '@{}' must be [at least, at most], got {!r}".format(name, [low, high]))
 
     def validate(self) -> "MatcherConfig":
         return check(self, "matcher.")
@@ -140,6 +162,7 @@ class MatchResult:
     converged_pose: Optional[np.ndarray] = None   # where it converged, when not trusted
     skew: float = 0.0             # rad/s, the de-skewing's yaw-rate error found (match(times=...))
     model_covariance: Optional[np.ndarray] = None   # ``covariance`` without the floor for NDT's bias
+    search_score: float = 0.0     # the correlative score of the start (registration.register)
 
 
 def inverse3(m: np.ndarray) -> np.ndarray:
@@ -164,27 +187,61 @@ def rms_range(points: np.ndarray) -> float:
 
 
 class LocalMap:
-    """The NDT of a point set at every level of a :class:`MatcherConfig` (the registration
-    target).  ``points``: (N, 2) in the map frame."""
+    """The registration target of a point set: its NDT at every level of a
+    :class:`MatcherConfig` and its correlative-search raster, each built when first
+    used.  ``points``: (N, 2) in the map frame."""
 
-    def __init__(self, points: np.ndarray, config: MatcherConfig):
+    def __init__(self, points: np.ndarray, config: MatcherConfig, around: Optional[np.ndarray] = None):
+        """``around``: (2,) where the scans to match will be (the raster covers
+        ``search_radius`` around it; default: all the points)."""
         self.config = config
         self.points = np.asarray(points, dtype=float).reshape(-1, 2)
-        sizes = list(config.cell_sizes)
-        # Coarse levels are blurred (σ ≥ coarse_stddev_ratio · cell size): a wall's cell is as
-        # thin at 1 m as at 0.5 m, so without it a coarse level would not widen the basin
-        # across walls, only along them.
-        floors = [max(config.min_stddev, config.coarse_stddev_ratio * size) for size in sizes[:-1]] + [config.min_stddev]
-        self.levels = [NDTTarget(self.points, size, grids=config.grids, min_points=config.min_cell_points,
-                                 min_stddev=floor, outlier_ratio=config.outlier_ratio)
-                       for size, floor in zip(sizes, floors)]
+        self.around = None if around is None else np.asarray(around, dtype=float)[:2]
+        self._levels: Optional[List[Optional[NDTTarget]]] = None
+        self._raster = None
 
     def __len__(self) -> int:
         return len(self.points)
 
     @property
+    def level_count(self) -> int:
+        return len(self.config.cell_sizes)
+
+    def level(self, number: int) -> NDTTarget:
+        """The NDT of level ``number`` (0: the coarsest), built when first asked for."""
+        if self._levels is None:
+            self._levels = [None] * self.level_count
+        if self._levels[number] is None:
+            config = self.config
+            size = config.cell_sizes[number]
+            # Coarse levels are blurred (σ ≥ coarse_stddev_ratio · cell size): a wall's cell is as
+            # thin at 1 m as at 0.5 m, so without it a coarse level would not widen the basin
+            # across walls, only along them.
+            floor = config.min_stddev if number == self.level_count - 1 else \
+                max(config.min_stddev, config.coarse_stddev_ratio * size)
+            self._levels[number] = NDTTarget(self.points, size, grids=config.grids, min_points=config.min_cell_points,
+                                             min_stddev=floor, outlier_ratio=config.outlier_ratio)
+        return self._levels[number]
+
+    @property
+    def levels(self) -> List[NDTTarget]:
+        return [self.level(k) for k in range(self.level_count)]
+
+    @property
     def fine(self) -> NDTTarget:
-        return self.levels[-1]
+        return self.level(self.level_count - 1)
+
+    @property
+    def raster(self):
+        """The :class:`~ndt2d_mapping.slam.correlative.CorrelativeGrid` of the points."""
+        if self._raster is None:
+            from .correlative import CorrelativeGrid
+
+            config = self.config
+            around = None if self.around is None else (self.around, config.search_radius)
+            self._raster = CorrelativeGrid(self.points, config.search_resolution, config.search_sigma,
+                                           config.search_levels, around)
+        return self._raster
 
 
 class _Objective:
@@ -363,11 +420,11 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
     pose = start.copy()
     iterations = 0
     frozen = np.zeros((0, 3))
-    chosen = list(range(len(local_map.levels))) if levels is None else list(levels)
+    chosen = list(range(local_map.level_count)) if levels is None else list(levels)
     if search_yaw > config.yaw_search_step / 2:
-        pose = _rotation_search(local_map.levels[chosen[0]], points, pose, search_yaw, config.yaw_search_step)
+        pose = _rotation_search(local_map.level(chosen[0]), points, pose, search_yaw, config.yaw_search_step)
     for number, level in enumerate(chosen):
-        target = local_map.levels[level]
+        target = local_map.level(level)
         objective = _Objective(target, points, prior)
         ev, value, gradient, hessian = objective.start(pose)
         pose, ev, value, gradient, hessian, used = _newton(objective, pose, ev, value, gradient, hessian, scale,
@@ -376,20 +433,23 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
         if number == len(chosen) - 1 and ev.matched >= config.min_points:
             # Degeneracy, judged where the match converged (at the start a direction that
             # is still misaligned looks unconstrained): along a degenerate direction the
-            # start (the prediction) is kept - the correction's component along it is
-            # removed - and the rest converges again with that direction frozen.
+            # prediction (the prior's pose, else the start) is kept - the correction's
+            # component along it is removed - and the rest converges again with that
+            # direction frozen.  (A correlative start is anywhere along a corridor.)
             frozen = _degenerate_directions(ev.normal_information, ev.lever, config.degeneracy_ratio, scale)
             if len(frozen):
-                u = (pose - start) * np.array([1.0, 1.0, scale])
+                anchor = prior.pose if prior is not None else start
+                u = (pose - anchor) * np.array([1.0, 1.0, scale])
+                u[2] = math.remainder(u[2] / scale, 2 * math.pi) * scale
                 u -= frozen.T @ (frozen @ u)
-                pose = start + u * np.array([1.0, 1.0, 1.0 / scale])
+                pose = anchor + u * np.array([1.0, 1.0, 1.0 / scale])
                 ev, value, gradient, hessian = objective.value(pose, 2)
                 pose, ev, value, gradient, hessian, used = _newton(objective, pose, ev, value, gradient, hessian,
                                                                    scale, frozen, config)
                 iterations += used
     skew = 0.0
     if config.line_iterations and ev.matched >= config.min_points:
-        target = local_map.levels[chosen[-1]]
+        target = local_map.level(chosen[-1])
         refined = _refine_point_to_line(target, points, pose, scale, frozen, config, times)
         if refined is None and times is not None:
             refined = _refine_point_to_line(target, points, pose, scale, frozen, config)

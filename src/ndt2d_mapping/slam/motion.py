@@ -1,6 +1,13 @@
 """The motion prior of scan matching: how far the odometry (or, without odometry, a
 constant velocity) may be trusted between two scans.  One home for the prediction, used
-by the SLAM estimator and the localizer."""
+by the SLAM estimator and the localizer.
+
+The prior's width is learnt from the data (:class:`MotionPrior`): the configured
+coefficients are a floor, and two scale factors (translation, heading) follow the
+innovations of the matches - how far each trusted match moved the prediction, in units
+of the floor - as a robust running mean of their squares.  Odometry far worse than the
+floor (a slipping wheel, another error model) widens the prior and with it the search
+window; good odometry keeps it at the floor.  A user does not pick an error model."""
 from __future__ import annotations
 
 import math
@@ -25,6 +32,20 @@ class MotionConfig:
     no_odometry_stddev_xy: float = knob(0.3, "without odometry (a laser-only log or bag): constant velocity, with "
                                         "this standard deviation ...", "m", gt=0)
     no_odometry_stddev_yaw: float = knob(math.radians(10.0), "... and this", "rad", gt=0)
+    adaptive: bool = knob(True, "learn the prior's width from the matches' innovations (the coefficients above "
+                          "are then its floor)")
+    initial_scale: float = knob(3.0, "the learnt width starts at this times the floor (wide: nothing is known of "
+                                "the odometry yet)", ge=1)
+    max_scale: float = knob(30.0, "... and never exceeds this times it", ge=1)
+    learning_rate: float = knob(0.05, "weight of each new innovation in the running mean (about 1/rate matches of "
+                                "memory)", gt=0, le=1)
+
+    def check(self) -> None:
+        from ..errors import ConfigError
+
+        if self.initial_scale > self.max_scale:
+            raise ConfigError("parameter '@initial_scale' ({}) must not exceed '@max_scale' ({})".format(
+                self.initial_scale, self.max_scale))
 
     def validate(self) -> "MotionConfig":
         return check(self, "motion.")
@@ -54,3 +75,43 @@ def predict(config: MotionConfig, last_pose: np.ndarray, last_odom: Optional[np.
             delta = motion * (elapsed / dt) if dt > 0 else motion
         sxy, syaw = config.no_odometry_stddev_xy, config.no_odometry_stddev_yaw
     return se2.compose(last_pose, delta), sxy, syaw
+
+
+class MotionPrior:
+    """The prediction and its (learnt) uncertainty between two scans (module docstring)."""
+
+    def __init__(self, config: MotionConfig):
+        self.config = config
+        start = config.initial_scale if config.adaptive else 1.0
+        # squared scale factors (translation, heading), with odometry and without
+        self.scale2 = {True: np.array([start * start] * 2), False: np.array([start * start] * 2)}
+        self.updates = {True: 0, False: 0}
+
+    def scales(self, odometry: bool) -> np.ndarray:
+        """(translation, heading) factors on the floor's standard deviations."""
+        return np.sqrt(self.scale2[odometry])
+
+    def predict(self, last_pose: np.ndarray, last_odom: Optional[np.ndarray], odom: Optional[np.ndarray],
+                velocity: Optional[Tuple[np.ndarray, float]] = None, elapsed: float = 0.0):
+        """(prediction (3,), σ_xy, σ_yaw, the floor's (σ_xy, σ_yaw)) (see :func:`predict`)."""
+        prediction, sxy, syaw = predict(self.config, last_pose, last_odom, odom, velocity, elapsed)
+        scale = self.scales(odom is not None and last_odom is not None)
+        return prediction, sxy * scale[0], syaw * scale[1], (sxy, syaw)
+
+    def learn(self, prediction: np.ndarray, matched: np.ndarray, floor: Tuple[float, float], odometry: bool) -> None:
+        """A trusted match at ``matched`` of a scan predicted at ``prediction`` with the
+        floor's standard deviations ``floor``: the running mean of the innovations'
+        squares (in floor units) moves towards it; an innovation beyond 3 times the
+        current width counts as 3 times (one wrong match moves it little)."""
+        config = self.config
+        if not config.adaptive:
+            return
+        e = se2.between(prediction, matched)
+        observed = np.array([(e[0] * e[0] + e[1] * e[1]) / 2.0 / (floor[0] * floor[0]),
+                             e[2] * e[2] / (floor[1] * floor[1])])
+        current = self.scale2[odometry]
+        observed = np.minimum(observed, 9.0 * current)
+        rate = max(config.learning_rate, 1.0 / (self.updates[odometry] + 2))   # the first ones count more
+        updated = (1.0 - rate) * current + rate * observed
+        self.scale2[odometry] = np.clip(updated, 1.0, config.max_scale * config.max_scale)
+        self.updates[odometry] += 1
