@@ -203,7 +203,8 @@ def draw_grids(rows: Sequence[Dict[str, object]], models: Sequence[str], folder:
                          fontsize=6.5, color="black" if row.get("success") else "tab:red")
         figure.suptitle("{}: map (blue), estimate (orange), truth (grey)\nred title: ATE over {:.2f} m".format(
             name, tiles[0]["target"]), fontsize=7)
-        figure.tight_layout(pad=0.3, h_pad=0.4, w_pad=0.2)
+        height = tile_size * rows_needed + 0.45
+        figure.tight_layout(pad=0.3, h_pad=0.4, w_pad=0.2, rect=(0, 0, 1, 1 - 0.42 / height))   # room for the title
         path = os.path.join(folder, "robustness_{}.png".format(name))
         _save_small_png(figure, path)
         plt.close(figure)
