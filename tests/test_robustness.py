@@ -178,6 +178,10 @@ def test_the_command_writes_rows_grids_docs_and_compares(tmp_path, capsys):
     text = docs.read_text()
     assert text.startswith("# Robustness") and command.BEGIN in text and "figures/robustness_moderate.png" in text
     assert "| room | moderate | 2 |" in text and "### The floor per log" in text
+    # The report of the finished run, without running: the same table and a new page.
+    assert command.main(["--report", str(out), "--write-docs", "--docs", str(tmp_path / "again.md")]) == 0
+    assert "| room | moderate | 2 |" in capsys.readouterr().out
+    assert "figures/robustness_none.png" in (tmp_path / "again.md").read_text()
     # Again, compared with the first: the same numbers, no change.
     assert command.main(argv[:-2] + ["--no-figures", "--compare", str(tmp_path / "baseline.json")]) == 0
     assert "| room | moderate | " in capsys.readouterr().out

@@ -382,6 +382,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--output", default=DEFAULT_OUTPUT,
                    help="folder for results.json, results.csv and the map grids (default: %(default)s)")
     p.add_argument("--json", help="also write the JSON here (e.g. docs/robustness_baseline.json)")
+    p.add_argument("--report", metavar="DIR",
+                   help="run nothing: the table, --json, the grids and --write-docs from a finished run's --output DIR")
     p.add_argument("--resume", action="store_true",
                    help="go on with an interrupted run of the same --output: its finished runs (rows.jsonl) are kept")
     p.add_argument("--compare", metavar="OLD_JSON", help="print the change per log x model against this run")
@@ -395,7 +397,17 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
-    started = time.monotonic()
+    started, date = time.monotonic(), datetime.datetime.now().strftime("%Y-%m-%d %H:%M")
+    old = None
+    if args.compare:
+        try:
+            with open(args.compare) as stream:
+                old = json.load(stream)["cells"]
+        except (OSError, ValueError, KeyError) as error:
+            print("robustness: error: --compare {}: {}".format(args.compare, error), file=sys.stderr)
+            return 2
+    if args.report:
+        return report_only(args, old)
     try:
         seeds = parse_seeds(args.seeds if not (args.quick and args.seeds == ["10"]) else ["3"])
         models = args.models or (list(rb.QUICK_MODELS) if args.quick else rb.default_models(args.sweep))
@@ -421,14 +433,6 @@ def main(argv=None) -> int:
         print("robustness: error: {}".format("{}: no such file".format(missing[0]) if missing else "no logs"),
               file=sys.stderr)
         return 2
-    old = None
-    if args.compare:
-        try:
-            with open(args.compare) as stream:
-                old = json.load(stream)["cells"]
-        except (OSError, ValueError, KeyError) as error:
-            print("robustness: error: --compare {}: {}".format(args.compare, error), file=sys.stderr)
-            return 2
     jobs = []
     for log in logs:
         jobs += rb.make_jobs([log], models, seeds[:few.get(rb.log_name(log), len(seeds))])
@@ -441,9 +445,46 @@ def main(argv=None) -> int:
     rows = run_all(jobs, args.jobs, args.preset, scans, args.output, done_rows)
     order = {(rb.log_name(j.log), j.model, j.seed): i for i, j in enumerate(jobs)}
     rows.sort(key=lambda r: order.get(_key(r), len(order)))
-    wall = time.monotonic() - started
-    cells = rb.summarise(rows, models)
-    floor = rb.floors(rows)
+    meta = {"command": "robustness " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "date": date, "machine": machine(), "commit": git_commit(),
+            "runs": len(rows), "wall_time": time.monotonic() - started, "jobs": args.jobs, "seeds": seeds,
+            "few_seeds": few, "models": models, "preset": args.preset, "logs": [os.path.basename(p) for p in logs],
+            "targets": rb.TARGETS, "notes": args.notes}
+    write_json(os.path.join(args.output, "results.json"), meta, rows, rb.summarise(rows, models), rb.floors(rows))
+    write_csv(os.path.join(args.output, "results.csv"), rows)
+    finish(args, meta, rows, models, old)
+    print("robustness: {} runs in {:.0f} min; rows in {}".format(len(rows), meta["wall_time"] / 60, args.output),
+          file=sys.stderr)
+    return 0
+
+
+def report_only(args, old) -> int:
+    """``--report DIR``: no runs; the table, the files, the grids and the docs from a
+    finished run's DIR/results.json and DIR/tiles."""
+    path = os.path.join(args.report, "results.json")
+    try:
+        with open(path) as stream:
+            saved = json.load(stream)
+    except (OSError, ValueError) as error:
+        print("robustness: error: --report: {}: {}".format(path, error), file=sys.stderr)
+        return 2
+    tiles = {_key(r): r for r in load_done(args.report)}
+    rows = []
+    for row in saved["rows"]:
+        row = {k: (math.nan if v is None and k not in ("error",) else v) for k, v in row.items()}
+        if _key(row) in tiles and "_tile" in tiles[_key(row)]:
+            row["_tile"] = tiles[_key(row)]["_tile"]
+        rows.append(row)
+    meta = dict(saved["meta"])
+    if args.notes:
+        meta["notes"] = args.notes
+    finish(args, meta, rows, meta["models"], old)
+    return 0
+
+
+def finish(args, meta, rows, models, old) -> None:
+    """Print the tables; write --json, the grids and (--write-docs) the docs."""
+    cells, floor = rb.summarise(rows, models), rb.floors(rows)
     print(rb.markdown_table(cells))
     if floor:
         print()
@@ -451,25 +492,16 @@ def main(argv=None) -> int:
     if old is not None:
         print()
         print(rb.compare(old, cells))
-    meta = {"command": "robustness " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "date": datetime.datetime.now().strftime("%Y-%m-%d %H:%M"), "machine": machine(), "commit": git_commit(),
-            "runs": len(rows), "wall_time": wall, "jobs": args.jobs, "seeds": seeds, "few_seeds": few,
-            "models": models, "preset": args.preset, "logs": [os.path.basename(p) for p in logs],
-            "targets": rb.TARGETS, "notes": args.notes}
-    write_json(os.path.join(args.output, "results.json"), meta, rows, cells, floor)
-    write_csv(os.path.join(args.output, "results.csv"), rows)
     if args.json:
         write_json(args.json, meta, rows, cells, floor)
     figures: List[str] = []
     if not args.no_figures:
         folder = os.path.join(os.path.dirname(os.path.abspath(args.docs)), "figures") if args.write_docs \
-            else args.output
+            else (args.report or args.output)
         figures = draw_grids(rows, models, folder)
     if args.write_docs:
         write_docs(args.docs, meta, cells, floor, models, figures)
         print("wrote {} and {} map grids".format(args.docs, len(figures)), file=sys.stderr)
-    print("robustness: {} runs in {:.0f} min; rows in {}".format(len(rows), wall / 60, args.output), file=sys.stderr)
-    return 0
 
 
 if __name__ == "__main__":
