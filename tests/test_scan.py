@@ -84,11 +84,12 @@ def test_invalid_ranges_are_dropped():
     ranges = np.array([1.0, np.nan, np.inf, -np.inf, 0.05, 0.1, 5.0, 30.0, 30.5, 2.0])
     scan = make_scan(ranges, range_min=0.1, range_max=30.0)
     valid = validate_scan(scan)
-    # Kept: finite and within [0.1, 30] (both ends included): 1.0, 0.1, 5.0, 30.0, 2.0.
-    assert valid.tolist() == [True, False, False, False, False, True, True, True, False, True]
+    # Kept: finite and within [0.1, 30): 1.0, 0.1, 5.0, 2.0 (a reading at range_max is the
+    # laser's "no return", REP 117).
+    assert valid.tolist() == [True, False, False, False, False, True, True, False, False, True]
     points, index = scan_points(scan, (0.0, 0.0, 0.0))
-    assert index.tolist() == [0, 5, 6, 7, 9]
-    np.testing.assert_allclose(np.hypot(points[:, 0], points[:, 1]), [1.0, 0.1, 5.0, 30.0, 2.0], rtol=1e-12)
+    assert index.tolist() == [0, 5, 6, 9]
+    np.testing.assert_allclose(np.hypot(points[:, 0], points[:, 1]), [1.0, 0.1, 5.0, 2.0], rtol=1e-12)
 
 
 def test_nan_range_max_means_no_upper_limit():

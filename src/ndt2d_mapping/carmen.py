@@ -39,18 +39,27 @@ NOT_CARMEN = "(not CARMEN lines)"
 
 @dataclass
 class LaserGeometry:
-    """How FLASER beams are laid out: centred on the robot's heading, ``fov`` wide
-    (default π), beam i at −fov/2 + i·fov/(n−1) unless ``angle_increment`` is given."""
+    """How FLASER beams are laid out: from −fov/2 (right) to the left, ``fov`` wide
+    (default π), at CARMEN's resolutions: an odd count spans the whole field (181 beams
+    at 1°, 361 at 0.5°), an even one leaves out its last beam (180 at 1°, 360 at 0.5°:
+    the SICK's 1° and 0.5° modes as CARMEN logs them), unless ``angle_increment`` is given.
+
+    ``range_max``: readings at or beyond it are no returns (REP 117: not hits); None:
+    the smaller of the log's PARAM robot_front_laser_max and the saturation value the
+    log's own readings show (:func:`saturation_range`: the 50.0, 32.767 or 81.91 m that
+    lasers report for "nothing within range"); inf: every reading is a hit."""
 
     fov: float = math.pi
     angle_increment: Optional[float] = None
-    range_max: Optional[float] = 81.0   # m; readings at or beyond it mean "no return" (None: the log's PARAM)
+    range_max: Optional[float] = None
     range_min: float = 0.01             # m; zero readings are invalid
 
     def layout(self, beams: int) -> Tuple[float, float]:
         """(angle_min, angle_increment) for ``beams`` readings."""
-        increment = self.angle_increment if self.angle_increment else self.fov / max(1, beams - 1)
-        return -increment * (beams - 1) / 2.0, increment
+        if self.angle_increment:
+            return -self.angle_increment * (beams - 1) / 2.0, self.angle_increment
+        increment = self.fov / max(1, beams if beams % 2 == 0 else beams - 1)
+        return -self.fov / 2.0, increment
 
 
 @dataclass
@@ -89,6 +98,7 @@ class CarmenLog:
         if self.first_invalid is None:
             self.first_invalid = "{}: line {}: {}".format(path, number, rejected)
     synthetic_clock: Optional[float] = None   # carmen_to_bag: the time step it stamped messages with
+    no_return: Optional[float] = None         # m: readings at or beyond it were taken as no returns
 
 
 def open_log(path: str):
@@ -100,16 +110,17 @@ def open_log(path: str):
     return open(path, "r", errors="replace")
 
 
-def geometry_from_params(params: Dict[str, str]) -> LaserGeometry:
+def geometry_from_params(params: Dict[str, str], saturation: Optional[float] = None) -> LaserGeometry:
     """Laser settings from a log's PARAM lines: the field of view
-    (laser_front_laser_fov) and the no-return range (robot_front_laser_max, m).
+    (laser_front_laser_fov) and the no-return range (robot_front_laser_max, m, or the
+    ``saturation`` the readings show, whichever is smaller; inf with neither).
 
     CARMEN gives the field of view in degrees (its laser driver refuses radians:
     ``laser_front_laser_fov 180``); a value above 2π is read as degrees, a smaller one
     as radians (logs written by other tools).  Values that are not positive finite
-    numbers are ignored (defaults: π, 81 m)."""
+    numbers are ignored (default field of view: π)."""
     g = LaserGeometry()
-    fov, range_max = g.fov, g.range_max
+    fov, range_max = g.fov, math.inf
     try:
         value = float(params.get("laser_front_laser_fov", g.fov))
         if math.isfinite(value) and value > 0:
@@ -117,12 +128,62 @@ def geometry_from_params(params: Dict[str, str]) -> LaserGeometry:
     except ValueError:
         pass
     try:
-        value = float(params.get("robot_front_laser_max", g.range_max))
+        value = float(params.get("robot_front_laser_max", math.inf))
         if math.isfinite(value) and value > 0:
             range_max = value
     except ValueError:
         pass
+    if saturation is not None:
+        range_max = min(range_max, saturation)
     return LaserGeometry(fov, None, range_max, g.range_min)
+
+
+SATURATION_SAMPLE = 2000       # FLASER lines read for the saturation value
+SATURATION_RATIO = 20.0        # a saturation value repeats this much more often than the readings below it
+
+
+def saturation_range(ranges: np.ndarray) -> Optional[float]:
+    """The reading a laser reports for "no return", if ``ranges`` (a sample of a log's
+    readings, m) show one: the smallest of the top values (within 10 % of the largest)
+    that repeats at least 5 times and ``SATURATION_RATIO`` times more often than the
+    distinct readings within a metre below it (real readings, logged to the centimetre,
+    spread out; a saturation value is one exact number, thousands of times).  None if
+    no value stands out."""
+    ranges = np.asarray(ranges, dtype=float)
+    ranges = ranges[np.isfinite(ranges) & (ranges > 0)]
+    if not len(ranges):
+        return None
+    values, counts = np.unique(ranges, return_counts=True)
+    top = values >= 0.9 * values[-1]
+    found = None
+    for index in np.flatnonzero(top & (counts >= 5)):
+        below = (values >= values[index] - 1.0) & (values < values[index]) & ~(counts >= 5 * SATURATION_RATIO)
+        typical = float(counts[below].mean()) if below.any() else 0.0
+        if counts[index] >= SATURATION_RATIO * max(1.0, typical):
+            found = float(values[index]) if found is None else min(found, float(values[index]))
+    return found
+
+
+def sample_saturation(path: str) -> Optional[float]:
+    """:func:`saturation_range` of the readings of a log's first ``SATURATION_SAMPLE``
+    FLASER lines (None if it has none or cannot be read: reading proper reports that)."""
+    sample = []
+    try:
+        with open_log(path) as stream:
+            for line in read_bounded_lines(stream):
+                if not line.startswith("FLASER"):
+                    continue
+                parts = line.split()
+                try:
+                    beams = int(parts[1])
+                    sample.append(np.array(parts[2:2 + beams], dtype=float))
+                except (ValueError, IndexError):
+                    continue
+                if len(sample) >= SATURATION_SAMPLE:
+                    break
+    except (OSError, EOFError, zlib.error, LogFormatError, UntrustedFileError):
+        return None
+    return saturation_range(np.concatenate(sample)) if sample else None
 
 
 def read_carmen(path: str, geometry: Optional[LaserGeometry] = None, keep_partial: bool = False,
@@ -131,11 +192,13 @@ def read_carmen(path: str, geometry: Optional[LaserGeometry] = None, keep_partia
 
     ``log`` (optional) collects the PARAMs, skipped message types and a stopping error.
     The laser geometry is taken from the PARAMs seen before the first scan unless
-    ``geometry`` is given (its ``range_max`` None: the PARAMs' no-return range).
+    ``geometry`` is given; its ``range_max`` None (and the default): the no-return range
+    from the PARAMs and the readings (:class:`LaserGeometry`, found in ``log.no_return``).
     """
     log = log if log is not None else CarmenLog()
     layouts: Dict[int, Tuple[float, float]] = {}
     g = geometry
+    saturation = sample_saturation(path) if geometry is None or geometry.range_max is None else None
     try:
         stream = open_log(path)
     except OSError as exc:
@@ -152,9 +215,11 @@ def read_carmen(path: str, geometry: Optional[LaserGeometry] = None, keep_partia
                 try:
                     if kind == "FLASER":
                         if g is None:
-                            g = geometry_from_params(log.params)
+                            g = geometry_from_params(log.params, saturation)
+                            log.no_return = g.range_max
                         elif g.range_max is None:
-                            g = replace(g, range_max=geometry_from_params(log.params).range_max)
+                            g = replace(g, range_max=geometry_from_params(log.params, saturation).range_max)
+                            log.no_return = g.range_max
                         yield _flaser(path, number, rest, g, layouts)
                     elif kind == "ODOM":
                         yield _odom(path, number, rest)

@@ -44,7 +44,8 @@ def validate_scan(scan: ScanData, length_tolerance: int = 1) -> np.ndarray:
     time outside ROS time, too many beams), when the increment is zero, when the
     number of ranges disagrees with (angle_max − angle_min)/angle_increment + 1 by more
     than ``length_tolerance`` (drivers differ by one at the end of a full circle), or
-    when no range is finite and within [range_min, range_max].
+    when no range is finite and within [range_min, range_max) (a reading at range_max
+    is a no return, REP 117).
     """
     try:
         check_scan_header(scan.stamp, len(scan.ranges), scan.angle_min, scan.angle_max, scan.angle_increment,
@@ -60,8 +61,9 @@ def validate_scan(scan: ScanData, length_tolerance: int = 1) -> np.ndarray:
             count, expected))
     ranges = np.asarray(scan.ranges, dtype=float)
     range_max = scan.range_max if not math.isnan(scan.range_max) else math.inf
+    # A reading at range_max is the laser's "no return" (REP 117: not a hit).
     # (Comparisons with NaN are simply False; numpy does not warn about them.)
-    valid = np.isfinite(ranges) & (ranges >= scan.range_min) & (ranges <= range_max)
+    valid = np.isfinite(ranges) & (ranges >= scan.range_min) & (ranges < range_max)
     if not valid.any():
         raise ScanRejected(Reason.NO_VALID_RANGES, "none of the {} ranges is finite and within [{}, {}]".format(
             count, scan.range_min, scan.range_max))

@@ -23,6 +23,7 @@ from ..ndt import NDTGrid
 from ..reasons import Reason
 from ..scan import deskewed_points
 from ..slam.estimator import MATCHED, SlamEstimator
+from ..slam.pose_graph import GraphError
 from ..validation import MAX_CELLS, MAX_KEYFRAME_BYTES, MAX_KEYFRAMES
 from .base import Backend
 
@@ -45,7 +46,12 @@ class SlamBackend(Backend):
                 raise MapFileError("{}: the map has no keyframes (built by a preset that trusts its poses, or by an "
                                    "older version): SLAM cannot continue it; continue it with preset known_poses, or "
                                    "start a new map".format(loaded.source or "the map"))
-            self.estimator = SlamEstimator.from_state(settings, loaded.slam_state)
+            try:
+                self.estimator = SlamEstimator.from_state(settings, loaded.slam_state)
+            except GraphError as error:
+                raise MapFileError("{}: its pose graph cannot be optimised ({}): the keyframes or edges hold "
+                                   "values no map this program writes has".format(loaded.source or "the map",
+                                                                                  error)) from None
         else:
             self.estimator = SlamEstimator(settings)
         self.grid = NDTGrid(settings.cells)

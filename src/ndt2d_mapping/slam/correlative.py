@@ -11,7 +11,11 @@ coarse score bounds the fine scores of every translation it stands for (Olson's
 multi-resolution property): the coarse level is searched exhaustively, its best
 candidates refined at the fine level.
 
-Scores are the mean likelihood per point, in [0, 1]; a pose prior (the odometry's
+Scores are the mean likelihood per point over the points that fall where the map has
+something within ``known_radius`` (at least ``min_known`` of all the points), in [0, 1]:
+a scan that sees new ground (the far end of a corridor, a room entered) is not pulled back
+into known ground, where more of its points would find something to score on - the
+reason scan matchers make hallways too short.  A pose prior (the odometry's
 prediction with its covariance) may weigh them by (1 + m²/3)^(−1/k²), m² the squared
 Mahalanobis distance: a heavy-tailed prior (Student's t with 3 degrees of freedom in 3
 dimensions, raised to the power 2/k², k² about the number of independent points a scan
@@ -50,7 +54,7 @@ class CorrelativeGrid:
     half width [m]) to rasterise only that square of the map."""
 
     def __init__(self, points: np.ndarray, resolution: float = 0.1, sigma: float = 0.1, levels: int = 2,
-                 around: Optional[Tuple[np.ndarray, float]] = None):
+                 around: Optional[Tuple[np.ndarray, float]] = None, known_radius: float = 1.0):
         points = np.asarray(points, dtype=float).reshape(-1, 2)
         points = points[np.isfinite(points).all(axis=1)]
         if around is not None:
@@ -62,6 +66,7 @@ class CorrelativeGrid:
         if not len(points):
             self.origin = np.zeros(2)
             self.images = [np.zeros((1, 1), np.float32) for _ in range(self.levels + 1)]
+            self.known = np.zeros((1, 1), np.float32)
             self.points = 0
             return
         low = points.min(axis=0) - margin
@@ -92,6 +97,16 @@ class CorrelativeGrid:
         for image in self.images:     # a zero border: pixels outside are clipped onto it
             image[0, :] = image[-1, :] = 0.0
             image[:, 0] = image[:, -1] = 0.0
+        # Where the map has something within known_radius, in blocks of the coarsest level.
+        block = 1 << self.levels
+        rows, columns = -(-occupied.shape[0] // block), -(-occupied.shape[1] // block)
+        blocks = np.zeros((rows, columns), np.float32)
+        blocks[ij[:, 0] // block, ij[:, 1] // block] = 1.0
+        reach = int(math.ceil(known_radius / (resolution * block)))
+        ones = np.ones(2 * reach + 1, np.float32)
+        self.known = _max_filter(_max_filter(blocks, ones, 0), ones, 1)
+        self.known[0, :] = self.known[-1, :] = 0.0
+        self.known[:, 0] = self.known[:, -1] = 0.0
 
     def __len__(self) -> int:
         return self.points
@@ -99,6 +114,12 @@ class CorrelativeGrid:
     def pixels(self, points: np.ndarray) -> np.ndarray:
         """Fine pixel indices (…, 2) of map-frame points (…, 2) (may lie outside)."""
         return np.floor((points - self.origin) / self.resolution).astype(np.int64)
+
+    def known_values(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """1 where fine pixels ``i``, ``j`` (broadcast) are near the map, else 0."""
+        shift = self.levels
+        image = self.known
+        return image[np.clip(i >> shift, 0, image.shape[0] - 1), np.clip(j >> shift, 0, image.shape[1] - 1)]
 
     def values(self, level: int, i: np.ndarray, j: np.ndarray) -> np.ndarray:
         """The level's raster at fine pixel indices ``i``, ``j`` (broadcast); 0 outside
@@ -149,9 +170,15 @@ def _prior_weight(poses: np.ndarray, prior_pose, prior_information, softness: fl
     return np.power(1.0 + m2 / 3.0, -3.0 / (softness * softness))
 
 
+def _normalised(values: np.ndarray, known: np.ndarray, min_known: float) -> np.ndarray:
+    """Σ values / max(Σ known, min_known · N) over the points (axis 1)."""
+    count = values.shape[1]
+    return values.sum(axis=1) / np.maximum(known.sum(axis=1), min_known * count)
+
+
 def search(grid: CorrelativeGrid, points: np.ndarray, centre, window: float, yaw_window: float,
            yaw_step: float, prior: Optional[Tuple[np.ndarray, np.ndarray]] = None, prior_softness: float = 3.0,
-           candidates: int = 4, fine_yaw_step: Optional[float] = None) -> List[Candidate]:
+           candidates: int = 4, fine_yaw_step: Optional[float] = None, min_known: float = 0.4) -> List[Candidate]:
     """The best poses of ``points`` (N, 2, their own frame) within ±``window`` m and
     ±``yaw_window`` rad of ``centre`` (3,), best first: the coarsest level searched at
     every heading (``yaw_step``) and translation (its pixel size), the best
@@ -172,9 +199,9 @@ def search(grid: CorrelativeGrid, points: np.ndarray, centre, window: float, yaw
     for start in range(0, len(yaws), 32):                               # headings in blocks (memory)
         block = slice(start, start + 32)
         base = grid.pixels(_rotated(points, yaws[block]) + centre[:2])  # (H, N, 2)
-        values = grid.values(level, base[:, :, None, None, 0] + offsets[None, None, :, None],
-                             base[:, :, None, None, 1] + offsets[None, None, None, :])
-        coarse[block] = values.mean(axis=1)                             # (H, Tx, Ty)
+        i = base[:, :, None, None, 0] + offsets[None, None, :, None]
+        j = base[:, :, None, None, 1] + offsets[None, None, None, :]
+        coarse[block] = _normalised(grid.values(level, i, j), grid.known_values(i, j), min_known)   # (H, Tx, Ty)
     # The poses the coarse cells stand for: their lower corner (the max covers the next width pixels).
     tx = centre[0] + offsets * r
     ty = centre[1] + offsets * r
@@ -190,8 +217,9 @@ def search(grid: CorrelativeGrid, points: np.ndarray, centre, window: float, yaw
         h, a, b = np.unravel_index(int(flat), coarse.shape)
         f_yaws = yaws[h] + np.arange(-fine_count, fine_count + 1) * fine_step
         f_base = grid.pixels(_rotated(points, f_yaws) + centre[:2])   # (F, N, 2)
-        fine = grid.values(0, f_base[:, :, None, None, 0] + (offsets[a] + sub)[None, None, :, None],
-                           f_base[:, :, None, None, 1] + (offsets[b] + sub)[None, None, None, :]).mean(axis=1)
+        i = f_base[:, :, None, None, 0] + (offsets[a] + sub)[None, None, :, None]
+        j = f_base[:, :, None, None, 1] + (offsets[b] + sub)[None, None, None, :]
+        fine = _normalised(grid.values(0, i, j), grid.known_values(i, j), min_known)   # (F, W, W)
         fx = centre[0] + (offsets[a] + sub) * r
         fy = centre[1] + (offsets[b] + sub) * r
         f_poses = np.stack(np.broadcast_arrays(fx[None, :, None], fy[None, None, :], f_yaws[:, None, None]), axis=-1)

@@ -25,7 +25,7 @@ from .loop_closure import LoopCandidate, LoopCloser, LoopConfig
 from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match, unskew, voxel_filter, voxel_indices
 from .motion import MotionConfig, MotionPrior
 from .registration import register
-from .pose_graph import LOOP, ODOMETRY, PoseGraph, covariance_to_local
+from .pose_graph import LOOP, ODOMETRY, Edge, GraphError, PoseGraph, covariance_to_local
 
 # How a scan's pose was found.
 MATCHED = "matched"
@@ -60,6 +60,7 @@ class SlamStatistics:
     loop_searches: int = 0
     loops_closed: int = 0
     loops_removed: int = 0
+    graph_errors: int = 0            # optimisations GTSAM could not do (recovered: the edge weakened)
     matching_time: float = 0.0
     loop_time: float = 0.0
     optimisation_time: float = 0.0
@@ -92,6 +93,7 @@ class SlamEstimator:
         self.graph = PoseGraph(kernel=self.loop_config.kernel)
         self.loops = LoopCloser(self.loop_config, self.matcher)
         self.stats = SlamStatistics()
+        self.last_error: Optional[str] = None     # the last optimisation GTSAM could not do
         self.local_map: Optional[LocalMap] = None
         self.version = 0                         # changes whenever keyframe poses change
         self._last_pose: Optional[np.ndarray] = None
@@ -256,7 +258,11 @@ class SlamEstimator:
             relative = se2.between(self.graph.poses[previous], pose)
             self.graph.add_edge(previous, key, relative, covariance_to_local(covariance, pose[2]), ODOMETRY)
         started = time.perf_counter()
-        self.graph.optimise()
+        try:
+            self.graph.optimise()
+        except GraphError as error:     # the new edge was weakened and the graph rebuilt: mapping goes on
+            self.stats.graph_errors += 1
+            self.last_error = str(error)
         self.stats.optimisation_time += time.perf_counter() - started
         self.stats.keyframes = len(self.keyframes)
         estimate.keyframe = True
@@ -267,30 +273,42 @@ class SlamEstimator:
         self._rebuild_local_map()
 
     def _close_loops(self, j: int) -> int:
+        """Search for closures of keyframe ``j``, verify them, and let the pose graph decide
+        (GNC over the whole graph: a closure is kept when it agrees with the chain and the
+        other closures).  Returns how many of the new ones were kept."""
         started = time.perf_counter()
         loops = self.loops
         loops.last_search = j
         candidates = loops.candidates(self.graph.poses, self.keyframes.travel, j, self.keyframe_config.local_map_keyframes)
-        closed = 0
         if candidates:
             self.stats.loop_searches += 1
+        found: List[Edge] = []
         for i, radius in candidates:
-            found: Optional[LoopCandidate] = loops.verify(self.keyframes, self.graph.poses, i, j, radius)
-            if found is None:
+            verified: Optional[LoopCandidate] = loops.verify(self.keyframes, self.graph.poses, i, j, radius)
+            if verified is None:
                 continue
-            relative = se2.between(self.graph.poses[i], found.pose)
-            edge = self.graph.add_edge(i, j, relative, covariance_to_local(found.covariance, found.pose[2]), LOOP)
+            relative = se2.between(self.graph.poses[i], verified.pose)
+            found.append(self.graph.add_edge(i, j, relative, covariance_to_local(verified.covariance, verified.pose[2]),
+                                             LOOP))
+        closed = 0
+        if found:
+            before = {id(e) for e in self.graph.loops()}
             optimised = time.perf_counter()
-            self.graph.optimise(extra_iterations=3)
+            try:
+                kept = self.graph.close_loops(found)
+            except GraphError as error:
+                self.stats.graph_errors += 1
+                self.last_error = str(error)
+                kept = {}
             self.stats.optimisation_time += time.perf_counter() - optimised
-            if self.graph.residual(edge) > loops.config.max_residual:
-                self.graph.remove(edge)
-                self.stats.loops_removed += 1
-                continue
-            closed += 1
-            loops.last_closure_travel = self.keyframes[j].travel
-            loops.last_closure = j
-        self.stats.loops_closed += closed
+            closed = sum(1 for e in found if kept.get(id(e)))
+            # Closures kept before and now found inconsistent, and new ones refused.
+            self.stats.loops_removed += sum(1 for e in found if not kept.get(id(e))) + \
+                sum(1 for key in before if not kept.get(key, True))
+            self.stats.loops_closed = len(self.graph.loops())
+            if closed:
+                loops.last_closure_travel = self.keyframes[j].travel
+                loops.last_closure = j
         self.stats.loop_time += time.perf_counter() - started
         return closed
 
@@ -349,7 +367,7 @@ class SlamEstimator:
             covariance = np.zeros((3, 3))
             covariance[np.triu_indices(3)] = row[5:11]
             covariance = covariance + np.triu(covariance, 1).T
-            estimator.graph.add_edge(int(row[0]), int(row[1]), row[2:5], covariance, kind)
+            estimator.graph.add_edge(int(row[0]), int(row[1]), row[2:5], covariance, kind, kept=True)
         if len(poses):
             estimator.graph.optimise()
         estimator.stats.keyframes = len(poses)
@@ -386,7 +404,11 @@ class SlamEstimator:
             self.stats.matched += 1
         else:
             self.stats.failed[result.reason] = self.stats.failed.get(result.reason, 0) + 1
-        self.graph.optimise()
+        try:
+            self.graph.optimise()
+        except GraphError as error:
+            self.stats.graph_errors += 1
+            self.last_error = str(error)
         self.stats.keyframes = len(self.keyframes)
         self.version += 1
         self._matched_odom = odom

@@ -35,8 +35,9 @@ def register(local_map: LocalMap, query: np.ndarray, prior: Prior, config: Match
     """``query`` (N, 2, the scan's frame) registered to ``local_map`` around
     ``prior.pose``.  The window: 3σ of ``prior`` clipped to the configured least and most;
     while the best correlative score is below ``search_widen_below`` × ``typical_score``
-    (the recent good matches'), searched again twice as wide.  The result's
-    ``search_score`` is the correlative score of its start."""
+    (the recent good matches'), searched again twice as wide with the prior's deviations
+    doubled, and the search whose best fits best wins.  The result's ``search_score`` is
+    the correlative score of its start."""
     prediction = prior.pose
     sxy = math.sqrt(max(prior.covariance[0, 0], prior.covariance[1, 1]))
     syaw = math.sqrt(prior.covariance[2, 2])
@@ -49,16 +50,22 @@ def register(local_map: LocalMap, query: np.ndarray, prior: Prior, config: Match
     pixel = config.search_resolution * (1 << config.search_levels)
     yaw_step = yaw_step_for(points, pixel)
     best = None
+    information = prior.information
+    widened = 1.0
     while True:
         gate = Prior.diagonal(prediction, max(sxy, window_xy / 3.0), max(syaw, window_yaw / 3.0))
         found = search(raster, points, prediction, window_xy, window_yaw, yaw_step,
-                       prior=(prediction, prior.information), prior_softness=config.search_prior_softness)
-        if found and (best is None or found[0].score > best[0].score):
+                       prior=(prediction, information / (widened * widened)),
+                       prior_softness=config.search_prior_softness)
+        if found and (best is None or found[0].raw > best[0].raw):
             best = (found[0], gate)
         good = best is not None and best[0].raw >= config.search_widen_below * typical_score
         if good or (window_xy >= high_xy and window_yaw >= high_yaw):
             break
+        # Nothing fits near the prediction: the odometry is off by more than its prior
+        # says (a wheel slipped while turning on the spot): a wider window, a weaker prior.
         window_xy, window_yaw = min(high_xy, 2.0 * window_xy), min(high_yaw, 2.0 * window_yaw)
+        widened *= 2.0
     if best is None:
         gate = Prior.diagonal(prediction, max(sxy, window_xy / 3.0), max(syaw, window_yaw / 3.0))
         result = match(local_map, query, prediction, gate, config, levels=[local_map.level_count - 1], times=times)
