@@ -20,6 +20,8 @@ def core_modules():
     for module in pkgutil.walk_packages(ndt2d_mapping.__path__, "ndt2d_mapping."):   # (catkin's devel path too)
         if ".nodes" in module.name and not module.name.endswith(("nodes.config", "nodes.markers")):
             continue        # the ROS side (rosbag, messages, rospy)
+        if module.name.startswith("ndt2d_mapping.srv"):
+            continue        # the services catkin generates from srv/ (genpy messages)
         names.append(module.name)
     return names
 

@@ -41,12 +41,13 @@ DEBIAN_PKGS="ros-core python3-rospy python3-roslaunch python3-rostest python3-ro
   python3-nav-msgs python3-geometry-msgs python3-visualization-msgs python3-diagnostic-msgs
   python3-rosgraph-msgs python3-rostopic python3-rosservice python3-rosnode python3-rosparam
   ros-std-srvs ros-sensor-msgs ros-nav-msgs ros-geometry-msgs ros-visualization-msgs
-  ros-robot-state-publisher catkin librostest-dev
+  ros-robot-state-publisher catkin librostest-dev ros-message-generation ros-message-runtime python3-genpy
   python3-venv python3-dev python3-yaml python3-setuptools python3-tk cmake g++"
 # The same for ROS Noetic on Ubuntu 20.04.
 NOETIC_PKGS="ros-noetic-ros-base ros-noetic-robot-state-publisher ros-noetic-tf2-ros
   ros-noetic-rostest ros-noetic-visualization-msgs ros-noetic-nav-msgs ros-noetic-sensor-msgs
   ros-noetic-std-srvs ros-noetic-diagnostic-msgs ros-noetic-rosbag ros-noetic-xacro
+  ros-noetic-message-generation ros-noetic-message-runtime
   python3-venv python3-dev python3-tk"
 
 missing_dpkg() {  # prints the packages of "$@" that dpkg does not have installed
@@ -109,7 +110,7 @@ fi
 # ---------------------------------------------------------------- 3. catkin workspace
 mkdir -p "$WS/src"
 ln -sfn "$ROOT" "$WS/src/$PKG"
-WS_STAMP=$(stamp_of "$ROOT/CMakeLists.txt" "$ROOT/package.xml" "$ROOT/setup.py"; ls "$ROOT/scripts" "$ROOT/tests")
+WS_STAMP=$(stamp_of "$ROOT/CMakeLists.txt" "$ROOT/package.xml" "$ROOT/setup.py" "$ROOT"/srv/*.srv; ls "$ROOT/scripts" "$ROOT/tests")
 if [ "$(cat "$WS/.build-stamp" 2>/dev/null)" != "$WS_STAMP" ] || [ ! -f "$WS/devel/setup.bash" ]; then
   say "building the catkin workspace $WS"
   (
