@@ -51,6 +51,22 @@ MAX_QUEUED_SCANS = 50             # scans waiting for the mapper; older ones are
 MAX_TF_FRAMES = 10_000            # distinct tf frames a node accepts (tf2 keeps a cache for each)
 MAX_TF_AHEAD = 10.0               # s a transform may be stamped ahead of the clock (tf2 would prune
                                   # every older transform of that frame to make room for it)
+MAX_YAW = 1e5                     # rad, |yaw| of a pose given as a number (a CARMEN theta, an odometry
+                                  # heading never wrapped: 16,000 turns; float64 keeps it to 1e-11 rad)
+# Covariances read from files (pose-graph edges): standard deviations (m for x, y; rad for
+# yaw) within these, and a correlation matrix whose smallest eigenvalue is at least
+# MIN_CORRELATION_EIGENVALUE (a condition number below ~3e12: its inverse, the
+# information GTSAM factors, keeps 4 significant digits in float64).  The mapper's edges
+# are far inside (>= 3 mm / 1 mrad, eigenvalues >= 0.05 on real logs); the pose graph
+# conditions whatever enters it anyway (slam.pose_graph.conditioned: 1 mm / 0.001 deg).
+MIN_FILE_STDDEV = 1e-6
+MAX_FILE_STDDEV = 1e6
+MIN_CORRELATION_EIGENVALUE = 1e-12
+# A user's pose (/initialpose): its standard deviations at least these (the scan matcher's
+# own floor is 1 cm / 0.23 deg: no user knows the pose better), at most the map's extent
+# and half a turn.
+MIN_USER_STDDEV_XY = 0.01
+MIN_USER_STDDEV_YAW = math.radians(0.5)
 
 
 def shorten(value: Any, limit: int = 80) -> str:
@@ -172,16 +188,69 @@ def check_pose(pose: Sequence[float], what: str = "pose", limit: Optional[float]
 
 
 def poses_finite(poses, limit: Optional[float] = None) -> bool:
-    """Whether an array of poses (3,) or (N, 3) is all finite, positions within ``limit``."""
+    """Whether an array of poses (3,) or (N, 3) is all finite, positions within ``limit``
+    and headings within ±MAX_YAW."""
     import numpy as np
 
     if len(poses) == 3 and np.ndim(poses) == 1:   # one pose: no array needed
         x, y, yaw = (float(v) for v in poses)
-        return is_finite(x, y, yaw) and (limit is None or (abs(x) <= limit and abs(y) <= limit))
+        return is_finite(x, y, yaw) and abs(yaw) <= MAX_YAW and (limit is None or (abs(x) <= limit and abs(y) <= limit))
     poses = np.asarray(poses, dtype=float)
-    if not np.isfinite(poses).all():
+    if not np.isfinite(poses).all() or not (np.abs(poses[..., 2]) <= MAX_YAW).all():
         return False
     return limit is None or bool((np.abs(poses[..., 0:2]) <= limit).all())
+
+
+def covariance_problem(covariance) -> Optional[str]:
+    """Why a (3, 3) pose covariance (x, y in m, yaw in rad) read from a file is not one
+    to put into a pose graph (None if it is): not finite or symmetric, a standard
+    deviation outside [MIN_FILE_STDDEV, MAX_FILE_STDDEV], or a correlation matrix
+    nearer to singular than MIN_CORRELATION_EIGENVALUE (not positive definite, or so
+    ill-conditioned that its inverse is noise)."""
+    import numpy as np
+
+    c = np.asarray(covariance, dtype=float)
+    if c.shape != (3, 3) or not np.isfinite(c).all() or not np.allclose(c, c.T, rtol=1e-9, atol=0.0):
+        return "is not a finite symmetric 3x3 matrix"
+    variances = np.diag(c)
+    if not (variances > 0).all():
+        return "has a variance that is not positive"
+    stddev = np.sqrt(variances)
+    if (stddev < MIN_FILE_STDDEV).any() or (stddev > MAX_FILE_STDDEV).any():
+        return "has standard deviations ({:.3g} m, {:.3g} m, {:.3g} rad) outside {:g} to {:g}".format(
+            *stddev, MIN_FILE_STDDEV, MAX_FILE_STDDEV)
+    smallest = float(np.linalg.eigvalsh(c / np.outer(stddev, stddev))[0])
+    if not smallest >= MIN_CORRELATION_EIGENVALUE:
+        return "is not positive definite, or too near to singular (its correlation matrix's smallest eigenvalue " \
+               "{:.3g}, at least {:g})".format(smallest, MIN_CORRELATION_EIGENVALUE)
+    return None
+
+
+def user_pose_covariance(covariance, max_xy: float, min_xy: float = MIN_USER_STDDEV_XY,
+                         min_yaw: float = MIN_USER_STDDEV_YAW, max_yaw: float = math.pi):
+    """A user's (3, 3) pose covariance (x, y in m, yaw in rad; ``/initialpose``) made one
+    the matcher can use: symmetric, its eigenvalues (translation and rotation each in
+    units of its floor) clipped so that every standard deviation lies within [min_xy,
+    max_xy] m and [min_yaw, max_yaw] rad; None, an unset (all-zero) or non-finite one
+    gives None (the back end's default uncertainty).  A covariance of 1e-300 made every
+    later match fail as singular."""
+    import numpy as np
+
+    if covariance is None:
+        return None
+    c = np.asarray(covariance, dtype=float).reshape(3, 3)
+    if not np.isfinite(c).all() or not np.any(c):
+        return None
+    c = 0.5 * (c + c.T)
+    scale = np.array([min_xy, min_xy, min_yaw])
+    values, vectors = np.linalg.eigh(c / np.outer(scale, scale))
+    values = np.clip(values, 1.0, None)
+    unit = (vectors * values) @ vectors.T
+    c = 0.5 * (unit + unit.T) * np.outer(scale, scale)
+    # Then each standard deviation at most its bound (the correlations kept).
+    stddev = np.sqrt(np.diag(c))
+    factor = np.minimum(1.0, np.array([max_xy, max_xy, max_yaw]) / stddev)
+    return c * np.outer(factor, factor)
 
 
 # ------------------------------------------------------------------ scans
@@ -189,14 +258,15 @@ def check_scan_header(stamp: float, beams: int, angle_min: float, angle_max: flo
                       time_increment: float, range_min: float, range_max: float) -> None:
     """The rules of a LaserScan's header fields (their agreement with the number of
     ranges is checked by :func:`ndt2d_mapping.scan.validate_scan`): finite angles within
-    ±MAX_ANGLE, at most MAX_BEAMS beams, every ray's time a valid ROS time and the sweep
-    at most MAX_SCAN_DURATION long."""
+    ±MAX_ANGLE, at most MAX_BEAMS beams, every ray's time a valid ROS time, the sweep
+    at most MAX_SCAN_DURATION long (``bad_time``) and forwards in time (a negative
+    ``time_increment``: ``bad_header``)."""
     isfinite = math.isfinite
     try:   # the usual case, in a few µs; anything else gets its message below
         last = stamp + time_increment * (beams - 1) if beams > 1 else stamp
         if (beams <= MAX_BEAMS and isfinite(angle_min) and isfinite(angle_max) and isfinite(angle_increment)
                 and isfinite(range_min) and abs(angle_min) <= MAX_ANGLE and abs(angle_max) <= MAX_ANGLE
-                and abs(time_increment) * max(0, beams - 1) <= MAX_SCAN_DURATION
+                and 0.0 <= time_increment and time_increment * max(0, beams - 1) <= MAX_SCAN_DURATION
                 and 0.0 <= stamp <= ROS_TIME_MAX and 0.0 <= last <= ROS_TIME_MAX
                 and isinstance(range_max, numbers.Real) and not isinstance(range_max, bool)
                 and not isinstance(angle_min, bool)):
@@ -217,6 +287,9 @@ def check_scan_header(stamp: float, beams: int, angle_min: float, angle_max: flo
     if duration > MAX_SCAN_DURATION:
         raise InputRejected(Reason.BAD_TIME, "time_increment {:.4g} s makes a {:.4g} s sweep (at most {} s)".format(
             time_increment, duration, MAX_SCAN_DURATION))
+    if time_increment < 0:
+        raise InputRejected(Reason.BAD_HEADER, "time_increment {:.4g} s is negative (each ray is measured after "
+                                               "the one before)".format(time_increment))
     check_ros_time(stamp, "stamp")
     check_ros_time(stamp + time_increment * max(0, beams - 1), "the last ray's time")
 
@@ -249,7 +322,7 @@ _BLOB_LINE = re.compile(rb"^- '?[A-Za-z0-9+/]{64,}={0,2}'?\r?$", re.MULTILINE)
 
 
 def safe_yaml_load(path: str, max_bytes: int = MAX_MAP_FILE_BYTES, max_depth: int = MAX_YAML_DEPTH,
-                   max_blob_bytes: int = 0, max_separators: int = MAX_YAML_SEPARATORS):
+                   max_blob_bytes: int = 0, max_separators: int = MAX_YAML_SEPARATORS, data: Optional[bytes] = None):
     """Load a YAML document from ``path`` under limits, before anything is expanded:
     at most ``max_bytes`` bytes, ``max_depth`` levels of nesting, no aliases or anchors
     (so no alias bomb), only the standard scalar tags (no ``!!python/...``), one document.
@@ -260,18 +333,28 @@ def safe_yaml_load(path: str, max_bytes: int = MAX_MAP_FILE_BYTES, max_depth: in
 
     Built from libyaml's event stream (libyaml's parser is not recursive; PyYAML's C
     composer is, and 50,000 nested brackets overflow its stack).  Raises
-    :class:`UntrustedFileError` naming the line at fault."""
+    :class:`UntrustedFileError` naming the line at fault.  ``data``: the document's bytes
+    (e.g. the head of a file), parsed instead of reading ``path`` (then only named)."""
+    import io
     import yaml
 
-    size = check_file_size(path, max_bytes + max_blob_bytes, "the YAML file")
-    with open(path, "rb") as stream:
-        data = stream.read()
+    given = data is not None
+    if given:
+        size = len(data)
+        if size > max_bytes + max_blob_bytes:
+            raise UntrustedFileError("{}: {:,} bytes of YAML, more than the limit of {:,} bytes".format(
+                path, size, max_bytes + max_blob_bytes))
+    else:
+        size = check_file_size(path, max_bytes + max_blob_bytes, "the YAML file")
+        with open(path, "rb") as stream:
+            data = stream.read()
     if size > max_bytes:
         blobs = sum(m.end() - m.start() for m in _BLOB_LINE.finditer(data))
         if size - blobs > max_bytes:
             raise UntrustedFileError("{}: the YAML file of {:,} bytes besides its base64 lines is larger than the "
                                      "limit of {:,} bytes".format(path, size - blobs, max_bytes))
     separators = data.count(b",") + data.count(b":") + data.count(b"\n")
+    source = io.BytesIO(data) if given else None
     del data
     if separators > max_separators:
         raise UntrustedFileError("{}: the YAML file has {:,} commas, colons and line ends, more than the limit of {:,} (too "
@@ -308,7 +391,7 @@ def safe_yaml_load(path: str, max_bytes: int = MAX_MAP_FILE_BYTES, max_depth: in
             container[frame[1]] = value
             frame[1] = no_key
 
-    with open(path, "rb") as stream:
+    with (source if source is not None else open(path, "rb")) as stream:
         try:
             for event in yaml.parse(stream, Loader=loader_class):
                 if isinstance(event, yaml.AliasEvent):

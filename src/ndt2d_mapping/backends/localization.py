@@ -2,6 +2,7 @@
 (:class:`~ndt2d_mapping.slam.localizer.Localizer`); the map itself is left as it is."""
 from __future__ import annotations
 
+import math
 import time
 from typing import Optional, Tuple
 
@@ -13,6 +14,7 @@ from ..frontend import Outcome
 from ..reasons import Reason
 from ..scan import deskewed_points
 from ..slam.localizer import TRACKING, Localizer
+from ..validation import poses_finite, user_pose_covariance
 from .base import Backend
 
 
@@ -64,8 +66,15 @@ class LocalizationBackend(Backend):
         return self.localizer.covariance
 
     def set_pose(self, laser_pose, covariance) -> Optional[str]:
-        valid = covariance is not None and covariance[0, 0] > 0 and covariance[2, 2] > 0
-        self.localizer.set_pose(laser_pose, covariance if valid else None)
+        laser_pose = np.asarray(laser_pose, dtype=float).reshape(3)
+        extent = self.settings.cells.max_extent
+        if not poses_finite(laser_pose, extent):
+            return "the pose ({:.4g}, {:.4g}, {:.4g}) is not finite or lies beyond max_extent ({:.0f} m)".format(
+                *laser_pose, extent)
+        # Floored at the matcher's own uncertainty, at most the map's extent (validation).
+        floor_xy, floor_yaw = self.settings.matcher.covariance_floor
+        covariance = user_pose_covariance(covariance, extent, max(0.01, floor_xy), max(math.radians(0.5), floor_yaw))
+        self.localizer.set_pose(laser_pose, covariance)
         return None
 
     def statistics(self):

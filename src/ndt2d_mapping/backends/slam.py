@@ -23,8 +23,9 @@ from ..ndt import NDTGrid
 from ..reasons import Reason
 from ..scan import deskewed_points
 from ..slam.estimator import MATCHED, SlamEstimator
+from ..slam.matcher import MAX_REFINEMENT
 from ..slam.pose_graph import GraphError
-from ..validation import MAX_CELLS, MAX_KEYFRAME_BYTES, MAX_KEYFRAMES
+from ..validation import MAX_CELLS, MAX_KEYFRAME_BYTES, MAX_KEYFRAMES, poses_finite, user_pose_covariance
 from .base import Backend
 
 
@@ -67,6 +68,30 @@ class SlamBackend(Backend):
         return len(keyframes) >= self.max_keyframes or keyframes.nbytes >= self.max_keyframe_bytes or \
             len(self.grid) >= self.max_cells
 
+    @property
+    def pose_limit(self) -> float:
+        """|x|, |y| (m) a scan's predicted pose may have: max_extent less the farthest a
+        match moves a pose from its prediction (the search window, then the refinement),
+        so that no keyframe lies beyond max_extent (a map file could not hold it)."""
+        window = self.settings.matcher.search_window_xy[1]
+        return self.settings.cells.max_extent - window - MAX_REFINEMENT[0]
+
+    def _prediction(self, odom: Optional[np.ndarray]) -> np.ndarray:
+        """Where the estimator will start from for the next scan (map frame)."""
+        estimator = self.estimator
+        if not len(estimator.keyframes):
+            return odom if odom is not None else np.zeros(3)
+        if estimator._relocalize_at is not None:
+            return estimator._relocalize_at
+        if estimator.pose is None:          # a loaded map: the saved correction (or its last keyframe)
+            if odom is None:
+                return estimator.keyframe_poses[-1]
+            correction = estimator._saved_map_to_odom if estimator._saved_map_to_odom is not None else np.zeros(3)
+            return se2.compose(correction, odom)
+        if odom is not None and estimator._last_odom is not None:
+            return se2.compose(estimator.map_to_odom, odom)
+        return estimator.pose
+
     def add(self, scan, poses, valid):
         started = time.perf_counter()
         self.counters.received += 1
@@ -76,6 +101,10 @@ class SlamBackend(Backend):
         if poses is not None:
             poses = np.asarray(poses, dtype=float)
             odom = poses if poses.ndim == 1 else poses[0]
+        if not poses_finite(self._prediction(odom), self.pose_limit):
+            # A pose given far away (/initialpose, a map's map_to_odom): not a keyframe.
+            return Outcome(self.counters.skip(Reason.BAD_POSE))
+        if poses is not None:
             points = deskewed_points(scan, poses, valid)
         else:
             points = deskewed_points(scan, np.zeros(3), valid)
@@ -129,9 +158,17 @@ class SlamBackend(Backend):
         return super().covariance
 
     def set_pose(self, laser_pose, covariance) -> Optional[str]:
-        valid = covariance is not None and covariance[0, 0] > 0 and covariance[2, 2] > 0
-        xy = math.sqrt(max(covariance[0, 0], covariance[1, 1])) if valid else 0.5
-        yaw = math.sqrt(covariance[2, 2]) if valid else math.radians(15.0)
+        laser_pose = np.asarray(laser_pose, dtype=float).reshape(3)
+        if not poses_finite(laser_pose, self.pose_limit):
+            return "the pose ({:.4g}, {:.4g}, {:.4g}) is not finite or lies beyond {:g} m (max_extent less the " \
+                   "match's reach)".format(*laser_pose, self.pose_limit)
+        # The user's uncertainty floored at the matcher's own and at most the map's extent:
+        # a covariance of 1e-300 made every later match singular.
+        floor_xy, floor_yaw = self.settings.matcher.covariance_floor
+        covariance = user_pose_covariance(covariance, self.settings.cells.max_extent, max(0.01, floor_xy),
+                                          max(math.radians(0.5), floor_yaw))
+        xy = math.sqrt(max(covariance[0, 0], covariance[1, 1])) if covariance is not None else 0.5
+        yaw = math.sqrt(covariance[2, 2]) if covariance is not None else math.radians(15.0)
         self.estimator.relocalize(laser_pose, xy, yaw)
         return None
 

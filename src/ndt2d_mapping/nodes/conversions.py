@@ -111,12 +111,17 @@ def joint_state_msg(seconds: float, names: Sequence[str], positions: Iterable[fl
 
 
 def scan_from_msg(msg: LaserScan) -> ScanData:
-    """sensor_msgs/LaserScan → :class:`ndt2d_mapping.scan.ScanData`.  The beam count and
-    frame id are checked here (before the ranges are copied; the frame id without tf1's
-    leading '/'), the header's numbers by :func:`ndt2d_mapping.scan.validate_scan`."""
+    """sensor_msgs/LaserScan → :class:`ndt2d_mapping.scan.ScanData`.  The beam count, the
+    frame id (without tf1's leading '/') and the stamp (0 is no time: ``bad_time``) are
+    checked here, before the ranges are copied; the header's numbers by
+    :func:`ndt2d_mapping.scan.validate_scan`."""
     if len(msg.ranges) > MAX_BEAMS:
         raise InputRejected(Reason.TOO_MANY_BEAMS, "{} beams (at most {})".format(len(msg.ranges), MAX_BEAMS))
     frame_id = check_frame_id(msg.header.frame_id, "header.frame_id")
+    if msg.header.stamp.is_zero():
+        # A stamp of 0 is "no time" (a driver that does not stamp): tf's latest transform
+        # would be taken for it, whenever the scan was measured.
+        raise InputRejected(Reason.BAD_TIME, "stamp 0 (no time: the scan's driver does not stamp it)")
     return ScanData(
         stamp=msg.header.stamp.to_sec(),
         ranges=np.asarray(msg.ranges, dtype=float),

@@ -39,8 +39,9 @@ from std_srvs.srv import Trigger, TriggerResponse
 
 from .. import se2
 from ..errors import ConfigError, InputRejected, MapFileError
+from ..initial_pose import FLOODED, InitialPoseGate
 from ..laser_poses import LookupSource
-from ..mapfile import refuse_replacing_map
+from ..mapfile import other_session_map, refuse_replacing_map, session_path
 from ..poses import PoseHistory, PoseOutOfRange
 from ..reasons import Reason
 from ..safe_write import fallback_path, target_problem
@@ -48,6 +49,7 @@ from ..session import Session
 from ..validation import MAX_BEAMS, MAX_QUEUED_SCANS, check_stamp_window, printable
 from . import conversions
 from .config import LOCALIZATION
+from .log_filters import throttle_bad_connections
 from .params import read_settings
 from .publishers import Publishers, every
 from .tf_input import CheckedTransformListener
@@ -178,6 +180,7 @@ class Robot:
         self.laser_frame: Optional[str] = None
         self._dropped_counted = 0
         self._cpu_started = (time.process_time(), time.monotonic())
+        self.initial_poses = InitialPoseGate(config.cells.max_extent)     # /initialpose -> the worker
         self.odometry = OdometryHandler(self.tracker)
         self.laser = LaserHandler()
         self.outputs = Publishers(self)
@@ -251,6 +254,7 @@ class Robot:
             try:
                 scan = conversions.scan_from_msg(msg)
                 self.laser_frame = scan.frame_id
+                self._apply_initial_pose(scan)
                 outcome = self.session.process(scan, self.source)       # takes the lock for the back end
                 with self.lock:
                     if outcome.pose is not None:
@@ -323,6 +327,7 @@ class Robot:
         }
         for reason, count in stats["scans_skipped"].items():
             values["scans_skipped/" + reason] = count
+        values.update(("initial_poses/" + k, v) for k, v in self.initial_poses.counters().items())
         with self.lock:
             extra = self.session.backend.statistics()
         slam = extra.get("slam")
@@ -340,28 +345,62 @@ class Robot:
 
     # ------------------------------------------------------------------ the user
     def _on_initial_pose(self, msg: PoseWithCovarianceStamped):
+        """/initialpose: checked and bounded (InitialPoseGate: within max_extent, at most one
+        a second), then applied by the worker to the scan its stamp belongs to.  Every
+        warning throttled: a flood of bad poses writes a line every few seconds."""
+        gate = self.initial_poses
         try:
             pose, covariance = conversions.pose_from_pose_with_covariance(msg)
         except InputRejected as rejected:
-            rospy.logwarn_throttle(5.0, "ignoring an initial pose: {}".format(rejected))
+            gate.refuse()
+            rospy.logwarn_throttle(5.0, "ignoring initial poses: {} ({} refused so far)".format(rejected, gate.refused))
             return
-        frame = msg.header.frame_id.lstrip("/")
+        frame = msg.header.frame_id.lstrip("/") if isinstance(msg.header.frame_id, str) else "?"
         if frame and frame != self.config.node.map_frame:
-            rospy.logwarn("ignoring an initial pose in frame {} (give it in {})".format(
-                printable(frame, 60), self.config.node.map_frame))
+            gate.refuse()
+            rospy.logwarn_throttle(5.0, "ignoring initial poses in frame {} (give them in {}; {} refused so far)".format(
+                printable(frame, 60), self.config.node.map_frame, gate.refused))
             return
-        laser = se2.compose(np.asarray(pose, dtype=float), self._mounting())
+        stamp = msg.header.stamp.to_sec()
+        refused = gate.offer(stamp, pose, covariance, rospy.Time.now().to_sec(), time.monotonic())
+        if refused is not None:
+            kind, why = refused
+            if kind == FLOODED:      # counted, not obeyed: each one would relocalize and make a keyframe
+                rospy.logwarn_throttle(10.0, "ignoring initial poses beyond one a second: {}".format(why))
+            else:
+                rospy.logwarn_throttle(5.0, "ignoring an initial pose: {} ({} refused so far)".format(why, gate.refused))
+
+    def _apply_initial_pose(self, scan) -> None:
+        """Give the back end the user's pose waiting for ``scan`` (the first scan stamped at
+        or after the pose, less half a scan period), as the laser's pose."""
+        period = scan.scan_time if math.isfinite(scan.scan_time) and 0 < scan.scan_time <= 1.0 else 0.1
+        due = self.initial_poses.due(scan.stamp, period / 2)
+        if due is None:
+            return
+        _, pose, covariance = due
+        laser = se2.compose(pose, self._mounting())
         with self.lock:
             ignored = self.session.backend.set_pose(laser, covariance)
         if ignored:
             rospy.logwarn_throttle(30.0, "initial pose ignored: " + ignored)
             return
-        rospy.loginfo("initial pose set: x {:.2f} m, y {:.2f} m, yaw {:.1f} deg".format(
-            pose[0], pose[1], math.degrees(pose[2])))
+        rospy.loginfo("initial pose set for the scan at t={:.3f}: x {:.2f} m, y {:.2f} m, yaw {:.1f} deg".format(
+            scan.stamp, pose[0], pose[1], math.degrees(pose[2])))
 
     def save(self, path: Optional[str] = None):
+        """Save the map to ``path`` (default save_path) - or beside it, as
+        ``<name>.<session>.yaml``, when it holds another session's larger map (two mappers
+        given one save_path: the one shut down first keeps its map)."""
         path = path or self.save_path
         with self.lock:
+            self.session.update_map()
+            stats = self.session.statistics()
+            keyframes = stats["slam"]["keyframes"] if "slam" in stats else None
+            other = other_session_map(path, keyframes, stats["cells"])
+            if other:
+                beside = session_path(path)
+                rospy.logwarn("not saving over {}: {}; this session's map goes beside it: {}".format(path, other, beside))
+                path = beside
             written = self.session.save(path)
             notes = list(self.session.save_notes)
         for note in notes:
@@ -369,8 +408,8 @@ class Robot:
         return written
 
     def save_or_fall_back(self):
-        """Save to ``save_path``; if that fails, to a fallback folder.  Returns (written,
-        the error at save_path or None); raises when neither could be written."""
+        """Save to ``save_path``; if that fails, to this session's fallback path.  Returns
+        (written, the error at save_path or None); raises when neither could be written."""
         try:
             return self.save(), None
         except (OSError, ValueError) as error:
@@ -415,9 +454,12 @@ def save_path_problem(path: str) -> Optional[str]:
 
 
 def fallback_save_path(path: str) -> Optional[str]:
-    """A path in :func:`fallback_folders` with ``path``'s name that a map can be saved to."""
+    """A path in :func:`fallback_folders` that a map can be saved to: ``path``'s name with
+    this session's id (``<name>.<session>.yaml``), so that the fallbacks of two sessions
+    never replace each other."""
+    name = session_path(os.path.basename(path))
     for folder in fallback_folders():
-        candidate = fallback_path(path, [folder])
+        candidate = fallback_path(name, [folder])
         if candidate is not None and save_path_problem(candidate) is None:
             return candidate
     return None
@@ -455,6 +497,7 @@ def write_trajectory(robot: Robot, path: str) -> None:
 
 def main():
     rospy.init_node("data_handle")
+    throttle_bad_connections()        # garbage on the TCPROS port: a line every 10 s, no traceback per connection
     try:
         config = read_settings()
         node = config.node

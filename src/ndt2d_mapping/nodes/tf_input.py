@@ -34,6 +34,7 @@ class CheckedTransformListener:
         self.max_ahead = max_ahead
         self.frames = set()
         self.rejected = 0
+        self.clock_jumps = 0
         self._lock = threading.Lock()
         self._last_update = rospy.Time.now()
         # (queue_size None as tf2_ros's listener: the callback is quick and no transform is lost)
@@ -47,8 +48,9 @@ class CheckedTransformListener:
         with self._lock:
             now = rospy.Time.now()
             if now < self._last_update:
-                rospy.logwarn("the clock jumped back {:.3f} s: clearing the tf buffer".format(
-                    (self._last_update - now).to_sec()))
+                self.clock_jumps += 1
+                rospy.logwarn_throttle(5.0, "the clock jumped back {:.3f} s: clearing the tf buffer ({} times so "
+                                            "far)".format((self._last_update - now).to_sec(), self.clock_jumps))
                 self.buffer.clear()
             self._last_update = now
 
