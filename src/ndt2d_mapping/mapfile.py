@@ -57,6 +57,8 @@ import base64
 import datetime
 import math
 import os
+import re
+import secrets
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional
 
@@ -69,7 +71,7 @@ from .presets import Settings, settings_as_dict, settings_from_dict
 from .ndt import NDTGrid
 from .safe_write import write_checked
 from .validation import (MAX_CELLS, MAX_FILE_TRAJECTORY_ROWS, MAX_FRAME_ID_LENGTH, MAX_KEYFRAMES, MAX_MAP_BLOB_BYTES,
-                         MAX_MAP_FILE_BYTES, safe_yaml_load, shorten)
+                         MAX_MAP_FILE_BYTES, MAX_YAW, covariance_problem, safe_yaml_load, shorten)
 
 FORMAT = "ndt2d_map"
 VERSION = 2              # 2: maps built with SLAM also hold their keyframes and pose graph
@@ -85,6 +87,28 @@ TRAJECTORY_COLUMNS = ["x", "y", "yaw"]
 KEYFRAME_COLUMNS = ["stamp", "x", "y", "yaw", "odom_known", "odom_x", "odom_y", "odom_yaw", "travel", "points"]
 EDGE_COLUMNS = ["i", "j", "x", "y", "yaw", "cov_xx", "cov_xy", "cov_x_yaw", "cov_yy", "cov_y_yaw", "cov_yaw_yaw", "loop"]
 MAX_KEYFRAME_POINTS = 100_000
+MAX_WRAPPED_YAW = math.pi + 1e-9      # rad: headings the pose graph writes (GTSAM's and se2.wrap's: -pi to pi)
+MAX_CORRECTION_FACTOR = 1.0 + math.sqrt(2.0)   # |map_to_odom| per axis, in max_extents (see _slam_state)
+MAX_TRAVEL = 1e9                      # m of path behind a keyframe
+
+
+def new_session() -> Dict[str, str]:
+    """A mapping session's identity: a random id (12 hex digits) and its start (UTC)."""
+    return {"id": secrets.token_hex(6),
+            "started": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()}
+
+
+# This process's session (one data_handle node, one build_map run): every map it saves
+# carries it, so that a save can tell its own earlier file from another session's.
+SESSION = new_session()
+_SESSION_ID = re.compile(r"^[0-9A-Za-z_-]{1,64}$")
+
+
+def session_path(path: str, session: Optional[Dict[str, str]] = None) -> str:
+    """``path`` with the session's id before its extension: maps/lab.yaml ->
+    maps/lab.<id>.yaml (where a session writes when ``path`` holds another's map)."""
+    stem, extension = os.path.splitext(path)
+    return "{}.{}{}".format(stem, (session or SESSION)["id"], extension or ".yaml")
 
 
 def _number(value: float) -> str:
@@ -122,6 +146,7 @@ class LoadedMap:
     slam_state: Optional[Dict[str, Any]] = None     # keyframes and pose graph (SLAM maps, version 2)
     version: int = VERSION
     source: str = ""                                # the file it was read from
+    session: Optional[Dict[str, str]] = None        # the session that wrote it ({id, started}; None: older files)
 
     def keyframe_points(self) -> np.ndarray:
         """(P, 2) every keyframe's points at its saved pose, in the map frame (SLAM maps)."""
@@ -135,18 +160,21 @@ class LoadedMap:
 
 def save_map(path: str, grid: NDTGrid, config: Settings, frame_id: str = "odom",
              statistics: Optional[Dict[str, Any]] = None, trajectory: Optional[np.ndarray] = None,
-             force: bool = False, slam_state: Optional[Dict[str, Any]] = None) -> int:
+             force: bool = False, slam_state: Optional[Dict[str, Any]] = None,
+             session: Optional[Dict[str, str]] = None) -> int:
     """Write ``grid`` to ``path`` atomically, checked by loading it back, and only over
     a worse file (:func:`refuse_replacing_map`, skipped with ``force``); returns the
     file's size in bytes.  Raises :class:`~ndt2d_mapping.errors.WriteRefused` (the
     target left as it was).  ``trajectory``: (P, 3) laser poses (x, y, yaw) along the
-    way, kept for scoring; rows that are not finite are left out."""
+    way, kept for scoring; rows that are not finite are left out.  ``session``: the
+    writer's identity (default: this process's, :data:`SESSION`)."""
     state = grid.state()
     mode = config.cells.cell_update
     header = {
         "format": FORMAT,
         "version": VERSION,
         "created": datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat(),
+        "session": dict(session or SESSION),
         "frame_id": frame_id,
         "cell_size": float(config.cells.cell_size),
         "config": settings_as_dict(config),
@@ -199,11 +227,19 @@ def save_map(path: str, grid: NDTGrid, config: Settings, frame_id: str = "odom",
         rows_written["trajectory"] = len(trajectory)
     if slam_state is not None:
         body += _slam_tables(slam_state, rows_written)
-        header["map_to_odom"] = [float(v) for v in slam_state["map_to_odom"]]
+        header["map_to_odom"] = [float(v) for v in _wrapped(slam_state["map_to_odom"])]
     header["rows"] = rows_written
     text = "# NDT map of ndt2d_mapping (format: README, 'Map file format').\n"
     text += yaml.safe_dump(header, sort_keys=False, default_flow_style=None, width=100) + body
     return write_checked(path, text, check=load_map, refuse=refuse_replacing_map, force=force)
+
+
+def _wrapped(poses) -> np.ndarray:
+    """``poses`` (..., 3) with their headings wrapped to [-pi, pi)."""
+    poses = np.array(poses, dtype=float)
+    if poses.size:
+        poses[..., 2] = se2.wrap(poses[..., 2])
+    return poses
 
 
 def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int]) -> str:
@@ -213,8 +249,9 @@ def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int]) -> str:
     odom = np.asarray(state["odom_poses"], dtype=float).reshape(-1, 3)
     known = np.isfinite(odom).all(axis=1)
     odom = np.where(known[:, None], odom, 0.0)
+    poses = _wrapped(state["poses"])          # a rotation is the same wrapped (the loader wants it so)
     counts = np.asarray(state["point_counts"], dtype=np.int64)
-    frames = np.column_stack([state["stamps"], state["poses"], known.astype(float), odom, state["travel"], counts])
+    frames = np.column_stack([state["stamps"], poses, known.astype(float), odom, state["travel"], counts])
     text = "keyframe_columns: {}\nkeyframes:\n".format(_flow(KEYFRAME_COLUMNS))
     lines = []
     for row in frames:
@@ -225,7 +262,8 @@ def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int]) -> str:
     text += "keyframe_points:\n" + "".join(
         "- '{}'\n".format(base64.b64encode(points[ends[k] - counts[k]:ends[k]].tobytes()).decode("ascii"))
         for k in range(len(counts)))
-    edges = np.asarray(state["edges"], dtype=float).reshape(-1, 11)
+    edges = np.asarray(state["edges"], dtype=float).reshape(-1, 11).copy()
+    edges[:, 4] = se2.wrap(edges[:, 4])
     loop = np.array([1.0 if kind == "loop" else 0.0 for kind in state["edge_kinds"]]).reshape(-1, 1)
     text += "edge_columns: {}\nedges:\n".format(_flow(EDGE_COLUMNS)) + _rows(np.hstack([edges, loop]), 2)
     rows_written.update(keyframes=len(frames), keyframe_points=len(counts), edges=len(edges))
@@ -248,8 +286,19 @@ def _slam_state(path: str, doc: Dict[str, Any], config: Settings) -> Optional[Di
         raise MapFileError("{}: keyframes row {}: points must be a count of at most {:,}".format(
             path, row, MAX_KEYFRAME_POINTS))
     extent = config.cells.max_extent
-    if (np.abs(frames[:, 1:3]) > extent).any() or (np.abs(frames[:, 5:7]) > extent).any():
-        raise MapFileError("{}: a keyframe lies beyond max_extent ({} m)".format(path, extent))
+    # Keyframe poses as the pose graph has them: within max_extent, headings wrapped; their
+    # odometry poses within max_extent, headings within MAX_YAW (odometry need not wrap).
+    _check_rows(path, "keyframes", (np.abs(frames[:, 1:3]) > extent).any(axis=1),
+                "the keyframe lies beyond max_extent ({} m)".format(extent))
+    _check_rows(path, "keyframes", np.abs(frames[:, 3]) > MAX_WRAPPED_YAW,
+                "the keyframe's yaw is not within -pi to pi")
+    known = frames[:, 4] > 0
+    _check_rows(path, "keyframes", known & ((np.abs(frames[:, 5:7]) > extent).any(axis=1) |
+                                            (np.abs(frames[:, 7]) > MAX_YAW)),
+                "the keyframe's odometry pose lies beyond max_extent ({} m) or its yaw beyond {:g} rad".format(
+                    extent, MAX_YAW))
+    _check_rows(path, "keyframes", (frames[:, 8] < 0) | (frames[:, 8] > MAX_TRAVEL),
+                "travel must be 0 to {:g} m".format(MAX_TRAVEL))
     parts = []
     for number, (blob, count) in enumerate(zip(blobs, counts.astype(np.int64))):
         if not isinstance(blob, str) or len(blob) > 4 * (8 * MAX_KEYFRAME_POINTS + 2) // 3 + 4:
@@ -271,18 +320,33 @@ def _slam_state(path: str, doc: Dict[str, Any], config: Settings) -> Optional[Di
     if len(edges) and (not np.array_equal(ij, np.round(ij)) or (ij < 0).any() or (ij >= len(frames)).any()
                        or (ij[:, 0] == ij[:, 1]).any()):
         raise MapFileError("{}: edges: i and j must be different keyframe numbers below {}".format(path, len(frames)))
+    # An edge is the pose of one keyframe in another's frame: within max_extent, its yaw
+    # wrapped (as se2.between makes it); its covariance one a pose graph can use
+    # (validation.covariance_problem: what bound and why).
+    _check_rows(path, "edges", (np.abs(edges[:, 2:4]) > extent).any(axis=1),
+                "the relative pose lies beyond max_extent ({} m)".format(extent))
+    _check_rows(path, "edges", np.abs(edges[:, 4]) > MAX_WRAPPED_YAW, "the relative yaw is not within -pi to pi")
     for number, row in enumerate(edges):
         covariance = np.zeros((3, 3))
         covariance[np.triu_indices(3)] = row[5:11]
         covariance = covariance + np.triu(covariance, 1).T
-        if not np.linalg.eigvalsh(covariance)[0] > 0:
-            raise MapFileError("{}: edges row {}: the covariance is not positive definite".format(path, number + 1))
+        problem = covariance_problem(covariance)
+        if problem:
+            raise MapFileError("{}: edges row {}: the covariance {}".format(path, number + 1, problem))
     if len(edges) and not np.isin(edges[:, 11], (0.0, 1.0)).all():
-        raise MapFileError("{}: edges: loop must be 0 or 1".format(path))
+        raise MapFileError("{}: edges row {}: loop must be 0 or 1".format(
+            path, int(np.flatnonzero(~np.isin(edges[:, 11], (0.0, 1.0)))[0]) + 1))
     correction = doc.get("map_to_odom", [0.0, 0.0, 0.0])
     if not (isinstance(correction, list) and len(correction) == 3 and
             all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in correction)):
         raise MapFileError("{}: 'map_to_odom' must be [x, y, yaw]".format(path))
+    # map pose = map_to_odom (+) odometry pose, both poses within max_extent: the correction's
+    # translation within (1 + sqrt 2) max_extent.
+    if max(abs(correction[0]), abs(correction[1])) > MAX_CORRECTION_FACTOR * extent or \
+            abs(correction[2]) > MAX_WRAPPED_YAW:
+        raise MapFileError("{}: 'map_to_odom' {} lies beyond {:.0f} m ((1 + sqrt 2) x max_extent: what a map pose "
+                           "and an odometry pose within max_extent can need) or its yaw is not within -pi to "
+                           "pi".format(path, shorten(correction, 80), MAX_CORRECTION_FACTOR * extent))
     odom = np.where(frames[:, 4:5] > 0, frames[:, 5:8], np.nan)
     return {
         "stamps": frames[:, 0], "poses": frames[:, 1:4], "odom_poses": odom, "travel": frames[:, 8],
@@ -291,6 +355,12 @@ def _slam_state(path: str, doc: Dict[str, Any], config: Settings) -> Optional[Di
         "edges": edges[:, 0:11], "edge_kinds": ["loop" if v else "odometry" for v in edges[:, 11]],
         "map_to_odom": np.array(correction, dtype=float),
     }
+
+
+def _check_rows(path: str, table: str, bad: np.ndarray, what: str) -> None:
+    """Raise MapFileError naming the first row of ``table`` where ``bad`` (R,) holds."""
+    if len(bad) and bad.any():
+        raise MapFileError("{}: {} row {}: {}".format(path, table, int(np.flatnonzero(bad)[0]) + 1, what))
 
 
 def _head(path: str, size: int = 4096) -> bytes:
@@ -379,6 +449,7 @@ def load_map(path: str, expect: Optional[Settings] = None) -> LoadedMap:
     for key in ("config", "statistics", "rows"):
         if doc.get(key) is not None and not isinstance(doc[key], dict):
             raise MapFileError("{}: {!r} must be a mapping, got {}".format(path, key, shorten(doc[key], 60)))
+    session = _session_of(path, doc)
     frame_id = doc.get("frame_id", "odom")
     if not isinstance(frame_id, str) or not 0 < len(frame_id) <= MAX_FRAME_ID_LENGTH:
         raise MapFileError("{}: 'frame_id' must be a frame name, got {}".format(path, shorten(frame_id, 60)))
@@ -420,10 +491,13 @@ def load_map(path: str, expect: Optional[Settings] = None) -> LoadedMap:
     size = config.cells.cell_size
     column = {name: i for i, name in enumerate(COLUMNS[mode])}
     mean = table[:, [column["mean_x"], column["mean_y"]]]
-    outside = np.any((mean < index * size - 1e-6) | (mean > (index + 1) * size + 1e-6), axis=1)
-    far = np.any(np.abs(mean - (index + 0.5) * size) > 2.0 * size, axis=1)   # thesis/window: μ of the cell's points
-    if outside.any() and (mode == "exact" or far.any()):
-        outside = outside if mode == "exact" else far
+    # Every model's mean lies in its cell: exact, the mean of the cell's points; thesis, the
+    # mean of one fit's points (all in the cell); window, the average of such means (inside
+    # their convex hull, the cell).  A cell not fitted yet (thesis/window, fits 0) has no
+    # parameters: the mapper writes zeros there and they are never read (set to zero below).
+    fitted = table[:, column["fits"]] > 0 if mode != "exact" else np.ones(len(table), dtype=bool)
+    outside = fitted & _outside_cells(mean, index, size)
+    if outside.any():
         row = int(np.flatnonzero(outside)[0]) + 1
         raise MapFileError("{}: cells row {}: the mean lies outside cell ({}, {})".format(path, row, *index[row - 1]))
     state: Dict[str, np.ndarray] = {"index": index, "n_seen": n}
@@ -457,25 +531,44 @@ def load_map(path: str, expect: Optional[Settings] = None) -> LoadedMap:
             row = int(np.flatnonzero((fits < 0) | (fits != np.round(fits)))[0]) + 1
             raise MapFileError("{}: cells row {}: fits must be a non-negative integer".format(path, row))
         state["fits"] = fits.astype(np.int64)
-        state["mean"] = mean
-        state["sigma"] = table[:, [6, 7]]
-        state["beta"] = table[:, 8]
+        unfitted = ~fitted
+        state["mean"] = np.where(unfitted[:, None], 0.0, mean)
+        state["sigma"] = np.where(unfitted[:, None], 0.0, table[:, [6, 7]])
+        state["beta"] = np.where(unfitted, 0.0, table[:, 8])
         if (state["sigma"] < 0).any():
-            raise MapFileError("{}: a sigma is negative".format(path))
+            raise MapFileError("{}: cells row {}: a sigma is negative".format(
+                path, int(np.flatnonzero((state["sigma"] < 0).any(axis=1))[0]) + 1))
         if (state["sigma"] > 1.5 * size).any():
             row = int(np.flatnonzero((state["sigma"] > 1.5 * size).any(axis=1))[0]) + 1
             raise MapFileError("{}: cells row {}: a sigma is larger than the cell".format(path, row))
         pending = _table(path, doc, "pending", PENDING_COLUMNS, required=False)
         slots = _slots(path, index, pending[:, 0:2], "pending")
+        # Pending points are points of their cell (a fit of points elsewhere would put the
+        # cell's mean outside it, and the next save would not read back).
+        away = _outside_cells(pending[:, 2:4], index[slots], size)
+        if away.any():
+            row = int(np.flatnonzero(away)[0]) + 1
+            raise MapFileError("{}: pending row {}: the point lies outside cell ({}, {})".format(
+                path, row, *index[slots[row - 1]]))
         state["pending"], state["pending_slot"] = pending[:, 2:4], slots
         if mode == "window":
             history = _table(path, doc, "history", HISTORY_COLUMNS, required=False)
             k = config.cells.window_size
             hist = np.zeros((len(n), k, 5))
             hslots = _slots(path, index, history[:, 0:2], "history")
-            position = history[:, 2].astype(np.int64)
-            if ((position < 0) | (position >= k)).any():
-                raise MapFileError("{}: history slot outside 0..{}".format(path, k - 1))
+            position = history[:, 2]
+            bad = (position < 0) | (position >= k) | (position != np.round(position))
+            if bad.any():
+                raise MapFileError("{}: history row {}: the history slot {} is outside 0..{}".format(
+                    path, int(np.flatnonzero(bad)[0]) + 1, shorten(position[bad][0], 20), k - 1))
+            position = position.astype(np.int64)
+            # Each fit of the window: its mean in the cell, its sigmas within the cell's.
+            bad = _outside_cells(history[:, 3:5], index[hslots], size) | (history[:, 5:7] < 0).any(axis=1) | \
+                (history[:, 5:7] > 1.5 * size).any(axis=1)
+            if bad.any():
+                row = int(np.flatnonzero(bad)[0]) + 1
+                raise MapFileError("{}: history row {}: not a fit of cell ({}, {}) (its mean outside it, or a sigma "
+                                   "negative or larger than the cell)".format(path, row, *index[hslots[row - 1]]))
             hist[hslots, position] = history[:, 3:8]
             state["history"] = hist
     try:
@@ -484,7 +577,69 @@ def load_map(path: str, expect: Optional[Settings] = None) -> LoadedMap:
         raise MapFileError("{}: {}".format(path, exc)) from None
     trajectory = _table(path, doc, "trajectory", TRAJECTORY_COLUMNS, required=False)
     slam_state = _slam_state(path, doc, config) if version >= 2 else None
-    return LoadedMap(grid, config, frame_id, dict(doc.get("statistics") or {}), trajectory, slam_state, version, path)
+    return LoadedMap(grid, config, frame_id, dict(doc.get("statistics") or {}), trajectory, slam_state, version, path,
+                     session)
+
+
+def _session_of(path: str, doc: Dict[str, Any]) -> Optional[Dict[str, str]]:
+    """The header's ``session: {id, started}`` (None in files written before it was added)."""
+    session = doc.get("session")
+    if session is None:
+        return None
+    if not isinstance(session, dict) or not isinstance(session.get("id"), str) or \
+            not _SESSION_ID.match(session["id"]) or not isinstance(session.get("started", ""), (str, datetime.datetime)):
+        raise MapFileError("{}: 'session' must be {{id: <letters and digits>, started: <time>}}, got {}".format(
+            path, shorten(session, 80)))
+    return {"id": session["id"], "started": str(session.get("started", ""))[:64]}
+
+
+def read_header(path: str, limit: int = 1 << 20) -> Optional[Dict[str, Any]]:
+    """The header of the map file at ``path`` (what precedes its first table: format,
+    session, rows, config, statistics) read under the loader's limits, or None if the
+    file cannot be read or its head is not a map header.  Cheap: the tables are not read."""
+    try:
+        with open(path, "rb") as stream:
+            head = stream.read(limit)
+    except OSError:
+        return None
+    end = re.search(rb"^(cells|keyframe_columns|keyframes|edges|pending_columns):", head, re.M)
+    if end is None:
+        return None
+    try:
+        doc = safe_yaml_load(path, data=head[:end.start()])
+        if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+            return None
+        doc["session"] = _session_of(path, doc)
+    except (UntrustedFileError, MapFileError):
+        return None
+    return doc
+
+
+def other_session_map(path: str, keyframes: Optional[int], cells: int,
+                      session: Optional[Dict[str, str]] = None) -> Optional[str]:
+    """Why a session (``session``, default :data:`SESSION`) whose map has ``keyframes``
+    (None: not SLAM) and ``cells`` should not replace the map file at ``path`` (None: it
+    may): the file is another session's map (or one without a session) with more
+    keyframes - or, when either has none, more cells.  The caller then writes beside it
+    (:func:`session_path`): two mappers given the same save_path keep both maps."""
+    header = read_header(path)
+    if header is None:
+        return None                      # no map there (refuse_replacing_map judges other files)
+    mine = (session or SESSION)["id"]
+    theirs = header.get("session")
+    if theirs is not None and theirs["id"] == mine:
+        return None
+    rows = header.get("rows") if isinstance(header.get("rows"), dict) else {}
+    old_keyframes, old_cells = rows.get("keyframes"), rows.get("cells")
+    who = "session {} (started {})".format(theirs["id"], theirs["started"]) if theirs else "an earlier session"
+    if isinstance(old_keyframes, int) and keyframes is not None:
+        if old_keyframes > keyframes:
+            return "it holds the map of {} with {} keyframes, more than this one's {}".format(
+                who, old_keyframes, keyframes)
+        return None
+    if isinstance(old_cells, int) and old_cells > cells:
+        return "it holds the map of {} with {} cells, more than this one's {}".format(who, old_cells, cells)
+    return None
 
 
 _QUARTER_RECORD = np.dtype([("n", "<u4", (4,)), ("moments", "<f4", (4, 5))])
@@ -544,6 +699,12 @@ def _quarters_from_blobs(path: str, doc: Dict[str, Any], n_cells: np.ndarray, si
         raise MapFileError("{}: cells row {}: its quarters are not quarters of it (outside it, not positive "
                            "semi-definite, or more points than the cell)".format(path, row))
     return np.stack([n, n * mx, n * my, n * (cxx + mx * mx), n * (cxy + mx * my), n * (cyy + my * my)], axis=-1)
+
+
+def _outside_cells(points: np.ndarray, index: np.ndarray, size: float) -> np.ndarray:
+    """(N,) whether each point (N, 2) lies outside its cell ``index`` (N, 2) (1 µm of
+    rounding allowed: the file's decimal numbers are exact, the sums behind them are not)."""
+    return np.any((points < index * size - 1e-6) | (points > (index + 1) * size + 1e-6), axis=1)
 
 
 def _slots(path: str, index: np.ndarray, rows: np.ndarray, what: str) -> np.ndarray:
