@@ -391,7 +391,9 @@ def test_session_save_writes_the_files_it_reports(tmp_path):
     with open(written["png"], "rb") as stream:
         assert stream.read(8) == b"\x89PNG\r\n\x1a\n"
     image = read_map_yaml(written["occupancy_yaml"])
-    expected = render_occupancy(session.grid.parameters(), 0.05, 3.0)
+    ellipses = render_occupancy(session.grid.parameters(), 0.05, 3.0)
+    assert (image.occupied[(ellipses.data == 100)[::-1]]).all()         # every ellipse, and the rays' ends
+    expected, _ = session.occupancy(0.05)
     assert np.array_equal(image.occupied, (expected.data == 100)[::-1])
     # Continue the saved map: the same cells.
     again = Session.open(session.settings, path)

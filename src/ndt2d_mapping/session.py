@@ -8,8 +8,10 @@ files and report the same numbers.
 """
 from __future__ import annotations
 
+import math
 import os
-from typing import Any, Dict, List, Optional
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -18,10 +20,24 @@ from .frontend import FrontEnd, Outcome
 from .laser_poses import PoseSource
 from .mapfile import LoadedMap, load_map, save_map
 from .nodes.config import LOCALIZATION, MAPPING
-from .occupancy import map_bounds, occupancy_grid_size, raster_bounds, render_occupancy, write_map_server
+from .ndt import CellArrays
+from .occupancy import (FreeSpace, OccupancyGrid, map_bounds, occupancy_grid_size, raster_bounds, render_map,
+                        write_map_server)
 from .presets import Settings
 from .reasons import Reason, ScanCounters, merged
 from .validation import MAX_RASTER_PIXELS
+
+FREE_SPACE_RESOLUTION = 0.05     # m: the free-space layer's pixels (the map_server export's)
+
+
+@dataclass
+class MapSnapshot:
+    """What a raster of the map needs, taken under the node's lock (:meth:`Session.snapshot`)
+    and rendered outside it (:meth:`Session.occupancy`)."""
+
+    cells: CellArrays
+    path: np.ndarray                                               # (P, 3) the laser's path, map frame
+    keyframes: Optional[Tuple[np.ndarray, Sequence[np.ndarray]]]   # see Session.keyframe_scans
 
 
 class Session:
@@ -43,6 +59,16 @@ class Session:
         self.loaded_from: Optional[str] = loaded.source if loaded is not None else None
         self.save_notes: List[str] = []      # what the last save had to do (a cropped export)
         self.last: Optional[Outcome] = None
+        # Free space from the rays: the keyframes' (SLAM; a localized-in map's), else the
+        # scans' own at the keyframes' spacing (known poses: the poses never change).
+        self.free_space = FreeSpace(FREE_SPACE_RESOLUTION, MAX_RASTER_PIXELS)
+        self._loaded_keyframes = None
+        if mode == LOCALIZATION and loaded is not None and loaded.slam_state is not None:
+            state = loaded.slam_state
+            ends = np.cumsum(np.asarray(state["point_counts"], dtype=np.int64))
+            self._loaded_keyframes = (np.asarray(state["poses"], dtype=float).reshape(-1, 3),
+                                      np.split(np.asarray(state["points"], dtype=float).reshape(-1, 2), ends[:-1]))
+        self._last_ray_pose: Optional[np.ndarray] = None
 
     @classmethod
     def open(cls, settings: Settings, map_file: str = "", mode: str = MAPPING, frame_id: str = "odom",
@@ -60,7 +86,27 @@ class Session:
     def process(self, scan, source: Optional[PoseSource]) -> Outcome:
         """One scan through the front end and the back end."""
         self.last = self.frontend.process(scan, source)
+        if self.last.reason is None and self.last.pose is not None and self.mode == MAPPING and \
+                getattr(self.backend, "estimator", None) is None:
+            self._remember_rays(scan, self.last.pose)
         return self.last
+
+    def _remember_rays(self, scan, pose: np.ndarray) -> None:
+        """Known poses: the rays of a scan used, at the keyframes' spacing, into the free
+        space (traced at once: poses that never change need no memory of them)."""
+        last, spacing = self._last_ray_pose, self.settings.keyframes
+        if last is not None and math.hypot(pose[0] - last[0], pose[1] - last[1]) < spacing.distance and \
+                abs(math.remainder(pose[2] - last[2], 2 * math.pi)) < spacing.angle:
+            return
+        ranges = np.asarray(scan.ranges, dtype=float)
+        angles = scan.angle_min + scan.angle_increment * np.arange(len(ranges))
+        range_max = scan.range_max if not math.isnan(scan.range_max) else math.inf
+        with np.errstate(invalid="ignore"):
+            valid = np.isfinite(ranges) & (ranges >= scan.range_min) & (ranges < range_max) & \
+                (ranges <= self.settings.frontend.max_range)
+        points = np.column_stack([ranges[valid] * np.cos(angles[valid]), ranges[valid] * np.sin(angles[valid])])
+        self.free_space.add(pose, points)
+        self._last_ray_pose = np.array(pose, dtype=float)
 
     def skip(self, reason) -> None:
         """Count a scan that never reached the front end (dropped from the node's queue)."""
@@ -80,6 +126,41 @@ class Session:
     def map_version(self):
         """Changes whenever the map or the poses may have: scans used, keyframe poses."""
         return self.backend.counters.used, self.backend.revision
+
+    def keyframe_scans(self) -> Optional[Tuple[np.ndarray, Sequence[np.ndarray]]]:
+        """(poses (K, 3) the laser in the map frame, [points (M_k, 2) in keyframe k's own
+        frame]) of the map's keyframes - the running SLAM's, or those of the map localized
+        in - or None (known poses).  The arrays are the keyframes' own: do not change them."""
+        estimator = getattr(self.backend, "estimator", None)
+        if estimator is not None:
+            frames = estimator.keyframes.frames
+            poses = np.array(estimator.keyframe_poses, dtype=float).reshape(-1, 3)
+            count = min(len(frames), len(poses))
+            return poses[:count], [frame.points for frame in frames[:count]]
+        return self._loaded_keyframes
+
+    def snapshot(self) -> MapSnapshot:
+        """The map brought up to date and what a raster of it needs (the caller holds the
+        node's lock, if any)."""
+        self.update_map()
+        return MapSnapshot(self.grid.parameters(), self.path, self.keyframe_scans())
+
+    def occupancy(self, resolution: float = 0.05, max_pixels: int = MAX_RASTER_PIXELS,
+                  snapshot: Optional[MapSnapshot] = None) -> Tuple[Optional[OccupancyGrid], Optional[str]]:
+        """(the map as an occupancy grid - occupied inside the cells' ellipses and where a
+        ray ended, free where one crossed, unknown elsewhere - or None for an empty map, a
+        note when the raster was cropped to ``max_pixels``).  Needs no lock when given a
+        ``snapshot`` (the free space has its own): the node renders /map outside its lock."""
+        snapshot = snapshot if snapshot is not None else self.snapshot()
+        if snapshot.keyframes is not None:
+            self.free_space.update(*snapshot.keyframes)
+        cells = snapshot.cells
+        if not len(cells):
+            return None, None
+        sigma = self.settings.cells.ellipse_sigma
+        path_xy = snapshot.path[:, :2] if len(snapshot.path) else None
+        bounds, note = raster_bounds(cells, resolution, sigma, max_pixels, path_xy)
+        return render_map(cells, resolution, sigma, bounds, self.free_space), note
 
     @property
     def path(self) -> np.ndarray:
@@ -179,11 +260,9 @@ class Session:
                          subtitle=subtitle, truth=truth)
             written["png"] = base + ".png"
         if occupancy and len(cells):
-            path_xy = path_poses[:, :2] if len(path_poses) else None
-            bounds, note = raster_bounds(cells, 0.05, sigma, MAX_RASTER_PIXELS, path_xy)
+            grid, note = self.occupancy(0.05, MAX_RASTER_PIXELS, MapSnapshot(cells, path_poses, self.keyframe_scans()))
             if note:
                 self.save_notes.append("map_server export: " + note)
-            grid = render_occupancy(cells, 0.05, sigma, bounds)
             written["occupancy_pgm"] = write_map_server(grid, base + "_occupancy.yaml")
             written["occupancy_yaml"] = base + "_occupancy.yaml"
         return written
