@@ -272,7 +272,7 @@ def test_evaluate_associates_then_scores(tmp_path):
 def test_evaluate_says_when_the_clocks_differ(tmp_path):
     truth_path, _, truth, _, _ = write_pair(tmp_path)
     write_tum(str(tmp_path / "late.tum"), 1e6 + np.arange(len(truth)), truth)
-    with pytest.raises(TrajectoryError, match="truth.tum and .*late.tum: only 0 poses match by timestamp within 0.01 s"):
+    with pytest.raises(TrajectoryError, match="truth.tum and .*late.tum: only 0 poses match by timestamp within .* s .*do not overlap"):
         evaluate(read_tum(truth_path), read_tum(str(tmp_path / "late.tum")))
 
 

@@ -42,7 +42,8 @@ from . import se2
 from .errors import TrajectoryError
 from .validation import is_number_text
 
-DEFAULT_MAX_DIFF = 0.01            # s, the association tolerance (evo's max_diff default)
+DEFAULT_MAX_DIFF = 0.01            # s, associate()'s tolerance (evo's max_diff default)
+AUTO_MAX_DIFF_BOUNDS = (0.001, 0.5)   # s, evaluate()'s own tolerance: half the reference's spacing, within these
 DEFAULT_STEPS = (1, 2, 5, 10)      # k of the relation error
 DEFAULT_MAX_TILT = math.radians(1.0)   # rad, a TUM quaternion may tilt the plane by this much
 UNIT_QUATERNION_TOLERANCE = 1e-3   # |‖q‖ − 1| accepted (quaternions printed with few digits)
@@ -374,18 +375,61 @@ class TrajectoryEvaluation:
                 "relation_error": [r.as_dict() for r in self.relations]}
 
 
-def evaluate(reference: Trajectory, estimate: Trajectory, max_diff: float = DEFAULT_MAX_DIFF,
+def median_spacing(stamps) -> float:
+    """The median step (s) between consecutive ``stamps`` (nan with fewer than two)."""
+    stamps = np.asarray(stamps, dtype=float).reshape(-1)
+    return float(np.median(np.diff(stamps))) if len(stamps) > 1 else math.nan
+
+
+def auto_max_diff(reference_stamps) -> float:
+    """The association tolerance when none is given: half the reference's median
+    spacing (each estimated pose then pairs with the nearest reference pose whenever the
+    reference is denser, and with nothing half way between two), within
+    AUTO_MAX_DIFF_BOUNDS.  A trajectory recorded at 48 Hz against scans at 10 Hz: 0.0104 s
+    (evo's fixed 0.01 s matched none of them: their stamps lay 1/48 s apart)."""
+    low, high = AUTO_MAX_DIFF_BOUNDS
+    spacing = median_spacing(reference_stamps)
+    return DEFAULT_MAX_DIFF if not math.isfinite(spacing) else min(high, max(low, 0.5 * spacing))
+
+
+def association_problem(reference: Trajectory, estimate: Trajectory, association: Association) -> str:
+    """Why few poses matched, for the user: both files' stamp ranges and spacing, how far
+    apart the nearest stamps are, and what to pass instead."""
+    ref, est = reference.stamps, estimate.stamps
+    lines = ["the reference: {}; the estimate: {}".format(_span(reference), _span(estimate))]
+    if len(ref) and len(est):
+        overlap = min(ref[-1], est[-1]) - max(ref[0], est[0])
+        if overlap < 0:
+            lines.append("their stamps do not overlap ({:.6g} s apart): were both written with the same clock "
+                         "(a simulated /clock and wall time, a log's own stamps and a synthetic clock)?".format(-overlap))
+        index = np.clip(np.searchsorted(ref, est), 1, max(1, len(ref) - 1))
+        nearest = np.abs(est - ref[index - 1]) if len(ref) == 1 else np.minimum(np.abs(est - ref[index - 1]),
+                                                                                 np.abs(est - ref[index]))
+        typical = float(np.median(nearest))
+        lines.append("an estimated pose's nearest reference stamp lies {:.3g} s away (median; least {:.3g} s)".format(
+            typical, float(nearest.min())))
+        if overlap >= 0 and typical > association.max_diff:
+            suggestion = float("{:.2g}".format(1.5 * typical))
+            lines.append("pass --max-diff {:g} to pair each with its nearest (or give both the same stamps)".format(
+                suggestion))
+    return "; ".join(lines)
+
+
+def evaluate(reference: Trajectory, estimate: Trajectory, max_diff: Optional[float] = None,
              steps: Sequence[int] = DEFAULT_STEPS, align: bool = True) -> TrajectoryEvaluation:
-    """Associate by timestamp, then the ATE (aligned unless ``align`` is False) and the
-    relation errors of the matched poses.  Raises TrajectoryError when fewer than two
-    poses match."""
+    """Associate by timestamp (within ``max_diff`` s; None: :func:`auto_max_diff` of the
+    reference), then the ATE (aligned unless ``align`` is False) and the relation errors
+    of the matched poses.  Raises TrajectoryError, saying why (association_problem), when
+    fewer than two poses match."""
+    given = max_diff is not None
+    if not given:
+        max_diff = auto_max_diff(reference.stamps)
     association = associate(reference.stamps, estimate.stamps, max_diff)
     if association.matched < 2:
-        raise TrajectoryError(
-            "{} and {}: only {} poses match by timestamp within {:g} s (the reference: {}, the estimate: {}); were "
-            "both written with the same clock?".format(reference.source or "reference", estimate.source or "estimate",
-                                                        association.matched, max_diff, _span(reference),
-                                                        _span(estimate)))
+        raise TrajectoryError("{} and {}: only {} poses match by timestamp within {:g} s ({}): {}".format(
+            reference.source or "reference", estimate.source or "estimate", association.matched, max_diff,
+            "--max-diff" if given else "the default: half the reference's median spacing",
+            association_problem(reference, estimate, association)))
     ref = reference.poses[association.reference_indices]
     est = estimate.poses[association.estimate_indices]
     return TrajectoryEvaluation(reference, estimate, association, absolute_trajectory_error(ref, est, align),
@@ -395,4 +439,7 @@ def evaluate(reference: Trajectory, estimate: Trajectory, max_diff: float = DEFA
 def _span(trajectory: Trajectory) -> str:
     if not len(trajectory):
         return "no poses"
-    return "{} poses, t = {:.6f} … {:.6f}".format(len(trajectory), trajectory.stamps[0], trajectory.stamps[-1])
+    spacing = median_spacing(trajectory.stamps)
+    return "{} poses, t = {:.6f} ... {:.6f}{}".format(
+        len(trajectory), trajectory.stamps[0], trajectory.stamps[-1],
+        ", one every {:.4g} s (median)".format(spacing) if math.isfinite(spacing) else "")

@@ -111,6 +111,13 @@ class SlamBackend(Backend):
         times = None
         if scan.time_increment > 0 and len(points) > 1:    # a sweep: each point's ray time after the stamp
             times = scan.time_increment * (np.arange(len(valid)) if valid.all() else np.flatnonzero(valid))
+        # A keyframe keeps its points in its own frame, and a map file holds them within
+        # max_extent: a return farther away (a 3 km reading) made every save fail its check.
+        near = (np.abs(points) <= self.settings.cells.max_extent).all(axis=1)
+        if not near.all():
+            self.counters.points_refused += int((~near).sum())
+            points = points[near]
+            times = None if times is None else times[near]
         estimate = self.estimator.process(scan.stamp, points, odom, times)
         self.last_estimate = estimate
         self.counters.use(len(points), time.perf_counter() - started)

@@ -28,10 +28,15 @@ table = text_table
 
 def trajectory_report(evaluation) -> str:
     """The ATE and relation-error tables of a :class:`~ndt2d_mapping.trajectory.TrajectoryEvaluation`."""
+    from ..trajectory import association_problem
+
     a, association = evaluation.absolute, evaluation.association
     lines = ["{} (estimate) against {} (reference)".format(evaluation.estimate.source, evaluation.reference.source),
-             "  " + association.describe(),
-             "  alignment (SE(2), estimate onto reference): x {:+.3f} m, y {:+.3f} m, yaw {:+.2f} deg".format(
+             "  " + association.describe()]
+    if association.matched < 0.5 * min(association.reference_count, association.estimate_count):
+        lines.append("  (few matched: {})".format(association_problem(evaluation.reference, evaluation.estimate,
+                                                                      association)))
+    lines += ["  alignment (SE(2), estimate onto reference): x {:+.3f} m, y {:+.3f} m, yaw {:+.2f} deg".format(
                  a.alignment[0], a.alignment[1], math.degrees(a.alignment[2])),
              "absolute trajectory error (ATE), {} poses:".format(a.count),
              "  translation [m]:   RMSE {:.4f}   mean {:.4f}   median {:.4f}   max {:.4f}   std {:.4f}".format(
@@ -52,9 +57,10 @@ def trajectory_report(evaluation) -> str:
     return "\n".join(lines)
 
 
-def evaluate_trajectories(truth_path: str, estimate_path: str, max_diff: float, steps, align: bool = True,
+def evaluate_trajectories(truth_path: str, estimate_path: str, max_diff, steps, align: bool = True,
                           plot: str = None):
-    """Read two TUM files and compare them; with ``plot`` also draw them (PNG)."""
+    """Read two TUM files and compare them (``max_diff`` None: half the truth's median
+    spacing); with ``plot`` also draw them (PNG)."""
     from ..trajectory import evaluate, read_tum
 
     evaluation = evaluate(read_tum(truth_path), read_tum(estimate_path), max_diff, steps, align)
@@ -99,8 +105,9 @@ def main(argv=None) -> int:
     traj = p.add_argument_group("trajectories (TUM files: timestamp x y z qx qy qz qw)")
     traj.add_argument("--trajectory", nargs=2, metavar=("TRUTH", "EST"),
                       help="instead: the ATE after SE(2) alignment and the relation error of EST against TRUTH")
-    traj.add_argument("--max-diff", type=float, default=0.01,
-                      help="largest timestamp difference of matched poses [s] (default: %(default)s, as evo's)")
+    traj.add_argument("--max-diff", type=float, default=None,
+                      help="largest timestamp difference of matched poses [s] (default: half the median spacing of "
+                           "TRUTH's stamps, within 0.001 to 0.5 s)")
     traj.add_argument("--steps", type=int, nargs="+", default=[1, 2, 5, 10], metavar="K",
                       help="relation error between poses i and i+K (default: 1 2 5 10)")
     traj.add_argument("--no-align", action="store_true", help="the ATE of EST as it is, without the SE(2) alignment")
