@@ -23,11 +23,13 @@
   <arg name="odometry_source" default="encoders"/>
   <!-- none | low | moderate | bad; ideal, realistic: aliases of none, moderate (README, "Odometry levels") -->
   <arg name="odometry_noise" default="moderate"/>
-  <arg name="save_path" default="$(find ndt2d_mapping)/maps/$(arg world).yaml"/>
+  <!-- Relative paths below are taken from this folder: the one roslaunch was started in -->
+  <arg name="working_directory" default="$(optenv PWD)"/>
+  <arg name="save_path" default="maps/$(arg world).yaml"/>
   <!-- The robot's trajectory (SLAM, every scan) and the simulator's truth, as TUM files, for the ATE -->
-  <arg name="trajectory_file" default="$(find ndt2d_mapping)/maps/$(arg world).tum"/>
-  <arg name="truth_file" default="$(find ndt2d_mapping)/maps/$(arg world).truth.tum"/>
-  <!-- A bag of the drive (laser, odometry, tf, truth) to replay with build_map; empty: none -->
+  <arg name="trajectory_file" default="maps/$(arg world).tum"/>
+  <arg name="truth_file" default="maps/$(arg world).truth.tum"/>
+  <!-- A bag of the drive (scan, odometry, tf, truth) to replay with build_map (an absolute path); empty: none -->
   <arg name="record_bag" default=""/>
 
   <include file="$(find ndt2d_mapping)/launch/sim.launch">
@@ -43,16 +45,19 @@
   <include file="$(find ndt2d_mapping)/launch/mapping.launch">
     <arg name="preset" value="$(arg preset)"/>
     <arg name="show_window" value="$(arg show_window)"/>
+    <arg name="working_directory" value="$(arg working_directory)"/>
     <arg name="save_path" value="$(arg save_path)"/>
     <arg name="trajectory_file" value="$(arg trajectory_file)"/>
   </include>
-  <node pkg="ndt2d_mapping" type="record_trajectory" name="record_truth" output="screen">
+  <node pkg="ndt2d_mapping" type="record_trajectory" name="record_truth" output="screen" clear_params="true">
     <param name="topic" value="/ground_truth/odom"/>
+    <param name="working_directory" value="$(arg working_directory)"/>
     <param name="output" value="$(arg truth_file)"/>
   </node>
   <node if="$(eval record_bag != '')" pkg="rosbag" type="record" name="record_bag"
-        args="-O $(arg record_bag) /laser /odom /tf /tf_static /ground_truth/odom"/>
-  <node pkg="ndt2d_mapping" type="drive_route" name="drive_route" output="screen" required="true">
+        args="-O $(arg record_bag) /scan /odom /tf /tf_static /ground_truth/odom"/>
+  <node pkg="ndt2d_mapping" type="drive_route" name="drive_route" output="screen" required="true"
+        clear_params="true">
     <!-- start once the mapper has taken its first scan: the map begins where the robot stands -->
     <param name="wait_for" value="/data_handle/pose"/>
     <param name="route" value="$(arg world)"/>

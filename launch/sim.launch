@@ -32,11 +32,14 @@
   <arg name="rolling_scan" default="true"/>
   <!-- Random seed of all noise -->
   <arg name="seed" default="0"/>
+  <!-- The LaserScan topic (scan, as the ROS drivers publish it; scan_topic:=laser for the earlier /laser) -->
+  <arg name="scan_topic" default="scan"/>
 
   <param name="/use_sim_time" value="true"/>
   <param name="robot_description" command="xacro '$(find ndt2d_mapping)/urdf/myrobot.xacro'"/>
 
-  <node pkg="ndt2d_mapping" type="simulator" name="simulator" output="screen" required="true">
+  <node pkg="ndt2d_mapping" type="simulator" name="simulator" output="screen" required="true" clear_params="true">
+    <remap from="scan" to="$(arg scan_topic)"/>
     <rosparam command="load" file="$(find ndt2d_mapping)/config/simulator.yaml"/>
     <param name="world" value="$(arg world)"/>
     <param name="gui" value="$(arg gui)"/>

@@ -42,11 +42,14 @@ class NodeConfig:
     map_resolution: float = knob(0.05, "size of a /map pixel", "m", gt=0)
     diagnostics_rate: float = knob(1.0, "/diagnostics rate", "Hz", gt=0)
     transform_timeout: float = knob(0.3, "time to wait for tf at a scan's times before skipping it", "s", gt=0)
+    scan_topic: str = knob("scan", "the LaserScan topic (slam_toolbox's scan_topic; or remap scan, e.g. to /laser)")
+    throttle_scans: int = knob(1, "use one scan of every this many (gmapping's and slam_toolbox's throttle_scans; "
+                               "the others are counted as scans_throttled)", ge=1)
 
     def check(self) -> None:
         if self.mode == LOCALIZATION and not self.map_file:
             raise ConfigError("parameter '@mode: localization' needs '@map_file', the map to localize in")
-        for name in ("map_frame", "odom_frame", "base_frame"):
+        for name in ("map_frame", "odom_frame", "base_frame", "scan_topic"):
             if not getattr(self, name):
                 raise ConfigError("parameter '@{}' must not be empty".format(name))
 

@@ -1,4 +1,4 @@
-"""``data_handle`` node: the NDT map (and SLAM) from ``/laser``, ``/odom`` and tf.
+"""``data_handle`` node: the NDT map (and SLAM) from ``scan``, ``/odom`` and tf.
 
 Thin where it touches ROS: messages become numpy values (``conversions``) and go
 through the rospy-free :class:`~ndt2d_mapping.session.Session` (the one front end and
@@ -6,10 +6,12 @@ its back end), as tf2_ros's listener only feeds ``BufferCore``.  The thesis's pa
 
 * :class:`OdometryHandler` - ``/odom`` into the odometry history (gating, the thesis's
   "latest odometry"), odometry jumps reported;
-* :class:`LaserHandler` - ``/laser``: a bounded queue a worker drains, so callbacks
-  never block and a fast laser costs dropped (counted) scans, never a growing queue;
-* :class:`Robot` - the node: subscriptions, services, the worker and the timers; its
-  outputs are ``publishers.Publishers``, its window ``map_window.MapWindow``;
+* :class:`LaserHandler` - ``scan`` (``~scan_topic``; remap it, e.g. to ``/laser``): a
+  bounded queue a worker drains, so callbacks never block and a fast laser costs dropped
+  (counted, with a warning that says what to do) scans, never a growing queue;
+* :class:`Robot` - the node: subscriptions, the worker and the timers; its outputs are
+  ``publishers.Publishers``, its services ``services.MapServices`` (save, serialize,
+  deserialize, pause, reset, /dynamic_map), its window ``map_window.MapWindow``;
 * ``GridCell`` - in ``ndt2d_mapping.ndt``.
 
 Every message is untrusted (README, "Security"): scans, odometry and transforms pass
@@ -35,7 +37,6 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 from rospy.numpy_msg import numpy_msg
 from sensor_msgs.msg import LaserScan
-from std_srvs.srv import Trigger, TriggerResponse
 
 from .. import se2
 from ..errors import ConfigError, InputRejected, MapFileError
@@ -48,10 +49,12 @@ from ..safe_write import fallback_path, target_problem
 from ..session import Session
 from ..validation import MAX_BEAMS, MAX_QUEUED_SCANS, check_stamp_window, printable
 from . import conversions
-from .config import LOCALIZATION
+from .cli import answer_help
+from .config import LOCALIZATION, NodeConfig
 from .log_filters import throttle_bad_connections
 from .params import read_settings
 from .publishers import Publishers, every
+from .services import MapServices
 from .tf_input import CheckedTransformListener
 
 TF_CACHE_TIME = 30.0        # s of transforms the tf buffer keeps
@@ -118,11 +121,12 @@ class OdometryHandler:
 
 
 class LaserHandler:
-    """/laser: queues scans for the worker (at most ``max_queue`` of them: when the
-    mapper falls behind, the oldest is dropped and counted); learns the beam geometry
-    from the messages.  Ranges arrive as numpy arrays (numpy_msg: 4 bytes a beam)."""
+    """``scan``: queues scans for the worker (at most ``max_queue`` of them: when the
+    mapper falls behind, the oldest is dropped and counted - :meth:`Robot.count_dropped`
+    warns); learns the beam geometry and the rate (wall time) from the messages.  Ranges
+    arrive as numpy arrays (numpy_msg: 4 bytes a beam)."""
 
-    def __init__(self, topic: str = "laser", max_queue: int = MAX_QUEUED_SCANS):
+    def __init__(self, topic: str = "scan", max_queue: int = MAX_QUEUED_SCANS):
         self.queue = collections.deque()
         self.capacity = max_queue
         self.event = threading.Event()
@@ -131,6 +135,7 @@ class LaserHandler:
         self.too_large = 0
         self.received = 0
         self.beams = None
+        self.arrivals = collections.deque(maxlen=50)      # wall times of the latest scans (their rate)
         self._lock = threading.Lock()
         rospy.Subscriber(topic, numpy_msg(LaserScan), self._on_scan, queue_size=100, buff_size=1 << 24)
 
@@ -147,11 +152,10 @@ class LaserHandler:
                 math.degrees(msg.angle_min), msg.time_increment))
         with self._lock:
             self.received += 1
+            self.arrivals.append(time.monotonic())
             if len(self.queue) >= self.capacity:
                 self.queue.popleft()
                 self.dropped += 1
-                rospy.logwarn_throttle(5.0, "the mapper is {} scans behind: dropping the oldest ({} so far)".format(
-                    self.capacity, self.dropped))
             self.queue.append(msg)
             self.max_queue = max(self.max_queue, len(self.queue))
         self.event.set()
@@ -161,9 +165,17 @@ class LaserHandler:
         with self._lock:
             return self.queue.popleft() if self.queue else None
 
+    def rate(self) -> float:
+        """Scans a second over the latest ones (wall time; 0 when unknown)."""
+        with self._lock:
+            times = list(self.arrivals)
+        return (len(times) - 1) / (times[-1] - times[0]) if len(times) > 2 and times[-1] > times[0] else 0.0
+
 
 class Robot:
-    """The node: tf lookups for the pose source, its inputs, the worker, the services."""
+    """The node: tf lookups for the pose source, its inputs, the worker; its outputs and
+    services.  :attr:`session` may be replaced (``~reset``, ``~deserialize_map``:
+    :meth:`replace_session`) - read it under :attr:`lock`."""
 
     def __init__(self, session: Session, config, lock: threading.Lock):
         self.session = session
@@ -179,17 +191,30 @@ class Robot:
         self.pose: Optional[np.ndarray] = None       # the latest laser pose in the map frame
         self.laser_frame: Optional[str] = None
         self._dropped_counted = 0
+        self._dropped_warned = 0
+        self.throttled = 0            # scans left out by ~throttle_scans
+        self._scans_seen = 0
+        self.paused = False           # ~pause: new scans counted (paused), not used
+        self.generation = 0           # sessions replaced (~reset, ~deserialize_map)
+        self.map_file = node.map_file
+        self.window_backend = "none"
         self._cpu_started = (time.process_time(), time.monotonic())
         self.initial_poses = InitialPoseGate(config.cells.max_extent)     # /initialpose -> the worker
         self.odometry = OdometryHandler(self.tracker)
-        self.laser = LaserHandler()
+        self.laser = LaserHandler(node.scan_topic)
         self.outputs = Publishers(self)
-        rospy.Service("~save_map", Trigger, self._on_save)
         for topic in ("~initialpose", "/initialpose"):
             rospy.Subscriber(topic, PoseWithCovarianceStamped, self._on_initial_pose, queue_size=2)
-        self.save_path = node.map_file if node.map_file and node.mode != LOCALIZATION else node.save_path
+        self.save_path = ""
+        self._set_save_path(node.map_file if node.map_file and node.mode != LOCALIZATION else node.save_path)
+        self.services = MapServices(self)
+
+    def _set_save_path(self, path: str) -> None:
+        """Where ~save_map and the shutdown write: ``path``, or a fallback when it cannot be
+        written there (said in the log)."""
+        self.save_path = path
         problem = save_path_problem(self.save_path)
-        if problem and node.save_on_shutdown:
+        if problem and self.config.node.save_on_shutdown:
             fallback = fallback_save_path(self.save_path)
             if fallback is None:
                 rospy.logerr("the map cannot be saved to {}: {}; nor to a fallback folder ({}): ~save_map and the "
@@ -198,6 +223,31 @@ class Robot:
                 rospy.logwarn("the map cannot be saved to {}: {}; it will be saved to {} instead".format(
                     self.save_path, problem, fallback))
                 self.save_path = fallback
+
+    def replace_session(self, session: Session, save_path: Optional[str], map_file: str) -> None:
+        """Map with ``session`` from the next scan on (``~reset``, ``~deserialize_map``):
+        ``save_path`` the new save target (None: unchanged), ``map_file`` the map it
+        continues (empty: a new one)."""
+        with self.lock:
+            self.session = session
+            self.generation += 1
+            self.pose = None
+            self.map_to_odom = tuple(float(v) for v in session.backend.map_to_odom)
+            self.map_file = map_file
+            self._dropped_counted = self.laser.dropped      # the new session counts its own
+        if save_path is not None:
+            self._set_save_path(save_path)
+
+    def map_version(self):
+        """Changes whenever the map may have: the session's own version, or a new session."""
+        with self.lock:
+            return (self.generation,) + tuple(self.session.map_version())
+
+    def map_counts(self):
+        """(keyframes, cells) of the map now."""
+        with self.lock:
+            stats = self.session.statistics()
+        return int(stats.get("slam", {}).get("keyframes", 0)), int(stats["cells"])
 
     # ------------------------------------------------------------------ tf for the pose source
     def _lookup(self, fixed: str, frame: str, seconds: float):
@@ -230,17 +280,48 @@ class Robot:
         except (LookupError, PoseOutOfRange):
             return np.zeros(3)
 
+    def mounting(self) -> np.ndarray:
+        """The laser's pose in the base frame (3,) (zero when unknown)."""
+        return self._mounting()
+
     def mounting_problem(self) -> Optional[str]:
         return self.source.mounting_problem(self.laser_frame)
 
     # ------------------------------------------------------------------ the worker
     def count_dropped(self) -> None:
         """Count the scans the queue dropped (the mapper was behind) as skipped scans, so
-        the summary, the map file and ``scans used X of Y`` include them."""
+        the summary, the map file and ``scans used X of Y`` include them; warn (every
+        30 s at most) with what to do about it."""
         while self._dropped_counted < self.laser.dropped:
             with self.lock:
                 self.session.skip(Reason.QUEUE_FULL)
             self._dropped_counted += 1
+        if self.laser.dropped > self._dropped_warned:
+            rospy.logwarn_throttle(30.0, self.dropped_warning())
+            self._dropped_warned = self.laser.dropped
+
+    def dropped_warning(self) -> str:
+        """The warning when scans are dropped: how many, why, and the remedies."""
+        laser = self.laser
+        with self.lock:
+            counters = self.session.backend.counters
+            mean = counters.processing_time / counters.used if counters.used else counters.last_processing_time
+        rate = laser.rate()
+        share = 100.0 * laser.dropped / max(1, laser.received)
+        speed = ""
+        if rate > 0 and mean > 0:
+            speed = ": a scan takes {:.0f} ms to map and one arrives every {:.0f} ms ({:.1f} Hz)".format(
+                1000 * mean, 1000 / rate, rate)
+        return ("the mapper cannot keep up: {:,} of {:,} scans dropped so far ({:.1f} %; the queue holds {}){}. This "
+                "machine is too slow for the laser's rate at preset {!r}. Remedies: a slower simulation "
+                "(sim.launch real_time_factor:=...), ~throttle_scans:=N (use one scan in N; now {}), or a lighter "
+                "preset / fewer points (keyframes/max_points, matcher knobs: docs/parameters.md)".format(
+                    laser.dropped, laser.received, share, laser.capacity, speed, self.config.preset,
+                    self.config.node.throttle_scans))
+
+    def _skip(self, session, reason) -> None:
+        with self.lock:
+            session.skip(reason)
 
     def work(self):
         """Drain the laser queue until shutdown (runs in its own thread)."""
@@ -251,28 +332,36 @@ class Robot:
                 self.laser.event.wait(0.1)
                 self.laser.event.clear()
                 continue
+            session = self.session        # (replaced by ~reset or ~deserialize_map: this scan goes to this one)
+            if self.paused:
+                self._skip(session, Reason.PAUSED)
+                continue
+            self._scans_seen += 1
+            if (self._scans_seen - 1) % self.config.node.throttle_scans:
+                self.throttled += 1
+                continue
             try:
                 scan = conversions.scan_from_msg(msg)
                 self.laser_frame = scan.frame_id
                 self._apply_initial_pose(scan)
-                outcome = self.session.process(scan, self.source)       # takes the lock for the back end
+                outcome = session.process(scan, self.source)       # takes the lock for the back end
                 with self.lock:
-                    if outcome.pose is not None:
+                    if outcome.pose is not None and session is self.session:
                         self.pose = outcome.pose
-                        self.map_to_odom = tuple(float(v) for v in self.session.backend.map_to_odom)
+                        self.map_to_odom = tuple(float(v) for v in session.backend.map_to_odom)
             except rospy.ROSInterruptException:       # a tf wait cut short by the shutdown
                 return
             except InputRejected as rejected:
-                with self.lock:
-                    self.session.skip(rejected.reason)
+                self._skip(session, rejected.reason)
                 rospy.logwarn_throttle(5.0, "skipping a scan at t={:.2f}: {}".format(msg.header.stamp.to_sec(),
                                                                                     rejected))
                 continue
             except Exception as error:  # noqa: BLE001 - a bad scan must not kill the mapper
                 rospy.logerr_throttle(5.0, "error while mapping a scan (it is skipped): {}".format(
                     printable(repr(error), 300)))
-                with self.lock:
-                    self.session.skip(Reason.ERROR)
+                self._skip(session, Reason.ERROR)
+                continue
+            if session is not self.session:
                 continue
             if outcome.reason is not None:
                 rospy.logwarn_throttle(10.0, "skipping scans of {}: {} (see /diagnostics for counts)".format(
@@ -311,6 +400,8 @@ class Robot:
         with self.lock:
             stats = self.session.statistics()
             last = self.session.backend.counters.last_processing_time
+            generation = self.generation
+            extra = self.session.backend.statistics()      # (the same session as stats)
         cpu, wall = time.process_time() - self._cpu_started[0], time.monotonic() - self._cpu_started[1]
         values = {
             "mode": self.config.node.mode, "preset": self.config.preset,
@@ -324,12 +415,12 @@ class Robot:
             "transforms_rejected": self.tf_listener.rejected, "points_refused": stats["points_refused"],
             "map_bytes": stats["map_bytes"],
             "map_to_odom": " ".join("{:.4f}".format(v) for v in self.map_to_odom),
+            "paused": self.paused, "scans_throttled": self.throttled, "maps_replaced": generation,
+            "window": self.window_backend,
         }
         for reason, count in stats["scans_skipped"].items():
             values["scans_skipped/" + reason] = count
         values.update(("initial_poses/" + k, v) for k, v in self.initial_poses.counters().items())
-        with self.lock:
-            extra = self.session.backend.statistics()
         slam = extra.get("slam")
         if slam:
             for key in ("keyframes", "matched", "predicted", "degenerate", "loops_closed", "loops_removed",
@@ -387,7 +478,7 @@ class Robot:
         rospy.loginfo("initial pose set for the scan at t={:.3f}: x {:.2f} m, y {:.2f} m, yaw {:.1f} deg".format(
             scan.stamp, pose[0], pose[1], math.degrees(pose[2])))
 
-    def save(self, path: Optional[str] = None):
+    def save(self, path: Optional[str] = None, **options):
         """Save the map to ``path`` (default save_path) - or beside it, as
         ``<name>.<session>.yaml``, when it holds another session's larger map (two mappers
         given one save_path: the one shut down first keeps its map)."""
@@ -401,7 +492,7 @@ class Robot:
                 beside = session_path(path)
                 rospy.logwarn("not saving over {}: {}; this session's map goes beside it: {}".format(path, other, beside))
                 path = beside
-            written = self.session.save(path)
+            written = self.session.save(path, **options)
             notes = list(self.session.save_notes)
         for note in notes:
             rospy.logwarn(note)
@@ -417,20 +508,6 @@ class Robot:
             if fallback is None:
                 raise
             return self.save(fallback), error
-
-    def _on_save(self, _req):
-        if not self.session.backend.adds_to_map:
-            return TriggerResponse(success=False, message="localization adds nothing to the map: nothing to save "
-                                                          "(the map is {})".format(self.config.node.map_file))
-        try:
-            written, error = self.save_or_fall_back()
-        except (OSError, ValueError) as error:
-            return TriggerResponse(success=False, message="could not save the map: {}".format(error))
-        rospy.loginfo("map saved: {}".format(", ".join(written.values())))
-        if error is not None:
-            return TriggerResponse(success=False, message="could not save the map to {}: {}; saved it to {} "
-                                                          "instead".format(self.save_path, error, written["map"]))
-        return TriggerResponse(success=True, message=written["map"])
 
 
 def fallback_folders():
@@ -496,6 +573,7 @@ def write_trajectory(robot: Robot, path: str) -> None:
 
 
 def main():
+    answer_help("data_handle", __doc__, NodeConfig, sections=True)
     rospy.init_node("data_handle")
     throttle_bad_connections()        # garbage on the TCPROS port: a line every 10 s, no traceback per connection
     try:
@@ -517,6 +595,7 @@ def main():
         from .map_window import MapWindow
 
         window = MapWindow(robot)
+        robot.window_backend = window.backend
     rospy.loginfo("data_handle: {} with preset {!r} (backend {}, {} / {} / min_points {}, pose_source {}, gating {}), "
                   "map frame {!r}, odometry frame {!r}".format(
                       node.mode, config.preset, config.backend, config.cells.line_fit, config.cells.cell_update,
@@ -526,8 +605,12 @@ def main():
     worker.start()
     broadcaster = threading.Thread(target=robot.outputs.transform_loop, name="map_to_odom", daemon=True)
     broadcaster.start()
+    # /map in a thread of its own: tracing the free space anew after a loop closure takes
+    # seconds, which must hold up neither the window nor the markers.
+    mapper = threading.Thread(target=robot.outputs.map_loop, name="map", daemon=True)
+    mapper.start()
     outputs = robot.outputs
-    timers = [(every(1.0 / node.marker_rate), outputs.publish_markers), (every(1.0 / node.map_rate), outputs.publish_map),
+    timers = [(every(1.0 / node.marker_rate), outputs.publish_markers),
               (every(1.0 / node.pose_graph_rate), outputs.publish_pose_graph),
               (every(1.0 / node.diagnostics_rate), outputs.publish_diagnostics)]
     try:
@@ -547,6 +630,7 @@ def main():
         if node.trajectory_file:
             write_trajectory(robot, node.trajectory_file)
         with robot.lock:
+            session = robot.session
             session.update_map()
         if node.save_on_shutdown and session.backend.adds_to_map and len(session.grid):
             try:

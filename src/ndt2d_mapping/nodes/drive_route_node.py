@@ -33,10 +33,12 @@ from nav_msgs.msg import Odometry as OdometryMsg
 
 from ..errors import ConfigError, InputRejected
 from ..route import PoseDrivenControl, RouteConfig, RouteFollower, load_route, route_length
+from .cli import answer_help
 from .conversions import odometry_from_msg
 
 
 def main():
+    answer_help("drive_route", __doc__, whole_doc=True)
     rospy.init_node("drive_route")
     try:
         route_name = str(rospy.get_param("~route", "willow_garage"))

@@ -19,6 +19,7 @@ class MapWindow:
         self.robot = robot
         node = robot.config.node
         self.backend = use_backend(node.show_window)
+        rospy.loginfo("map window: matplotlib backend {}".format(self.backend))
         self.snapshot_path = os.path.splitext(robot.save_path)[0] + "_live.png"
         if self.backend == "Agg":
             rospy.logwarn("no display for the map window: writing PNG snapshots to {} every {} s instead".format(
@@ -55,8 +56,8 @@ class MapWindow:
             self.figure.figure.canvas.start_event_loop(0.05)
 
     def _redraw(self) -> None:
-        session = self.robot.session
         with self.robot.lock:
+            session = self.robot.session       # (~reset and ~deserialize_map replace it)
             session.update_map()
             cells = session.grid.parameters()
             path = session.path

@@ -1,22 +1,26 @@
 """What the ``data_handle`` node publishes: the cells as RViz markers (changed cells
-only), the pose graph, the trajectory, ``/map``, the pose, ``/diagnostics`` and tf
-map → odom.  Each publisher reads the session under the node's lock and builds its
-message outside it."""
+only), the pose graph, the trajectory, ``/map`` (free space included) and
+``/map_metadata``, the pose, ``/diagnostics`` and tf map → odom.  Each publisher reads
+the session under the node's lock and builds its message outside it."""
 from __future__ import annotations
 
 import math
+import threading
 import time
+from typing import Optional
+
 import numpy as np
 import rospy
 import tf2_ros
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import MapMetaData
 from nav_msgs.msg import OccupancyGrid as OccupancyGridMsg
 from nav_msgs.msg import Path as PathMsg
 from visualization_msgs.msg import MarkerArray
 
 from ..errors import InputRejected
-from ..occupancy import raster_bounds, render_occupancy
+from ..occupancy import OccupancyGrid
 from ..validation import MAX_MAP_MESSAGE_PIXELS, printable
 from . import conversions
 from .markers import MarkerBook
@@ -37,13 +41,16 @@ class Publishers:
         self.pose_pub = rospy.Publisher("~pose", PoseWithCovarianceStamped, queue_size=5)
         self.path_pub = rospy.Publisher("~trajectory", PathMsg, queue_size=1, latch=True)
         self.map_pub = rospy.Publisher("/map", OccupancyGridMsg, queue_size=1, latch=True)
+        self.metadata_pub = rospy.Publisher("/map_metadata", MapMetaData, queue_size=1, latch=True)
         self.diag_pub = rospy.Publisher("/diagnostics", DiagnosticArray, queue_size=5)
         self.tf_broadcaster = tf2_ros.TransformBroadcaster()
         self.book = MarkerBook()
         self._pending: set = set()           # changed slots not sent yet (a message holds at most so many)
         self._reset = False
         self._graph_version = None
+        self._map_lock = threading.Lock()     # one /map build at a time (the map thread, /dynamic_map)
         self._map_version = None
+        self._map_msg: Optional[OccupancyGridMsg] = None
 
     # ------------------------------------------------------------------ cells
     def publish_markers(self) -> None:
@@ -67,33 +74,60 @@ class Publishers:
                                             rospy.Time.now(), ids, stale, delete_all=reset)
         self.markers_pub.publish(array)
 
-    def publish_map(self) -> None:
+    def current_map(self) -> Optional[OccupancyGridMsg]:
+        """The map as nav_msgs/OccupancyGrid, built anew when it changed since the last
+        build (and then also published on /map and /map_metadata); None before the first
+        scan.  Occupied inside the cells' ellipses and where a ray ended, free where one
+        crossed, unknown elsewhere (0 / 100 / -1); at most MAX_MAP_MESSAGE_PIXELS pixels."""
         robot = self.robot
-        with robot.lock:
-            version = robot.session.map_version()
+        with self._map_lock:
+            version = robot.map_version()
             if version == self._map_version:
+                return self._map_msg
+            with robot.lock:
+                session = robot.session
+                snapshot = session.snapshot()
+            grid, note = session.occupancy(self.node.map_resolution, MAX_MAP_MESSAGE_PIXELS, snapshot)
+            if note:
+                rospy.logwarn_throttle(60.0, "/map: " + note)
+            if grid is None:
+                if self._map_msg is None:
+                    self._map_version = version
+                    return None
+                # A new empty map (~reset): one unknown pixel, so that /map no longer shows the old one.
+                grid = OccupancyGrid(np.full((1, 1), -1, dtype=np.int8), self.node.map_resolution, (0.0, 0.0))
+            msg = conversions.occupancy_grid_msg(grid, self.node.map_frame, rospy.Time.now())
+            self._map_version, self._map_msg = version, msg
+        self.map_pub.publish(msg)
+        self.metadata_pub.publish(msg.info)
+        return msg
+
+    def publish_map(self) -> None:
+        self.current_map()
+
+    def map_loop(self) -> None:
+        """/map at ``map_rate`` when it changed (runs in its own thread: rebuilding the free
+        space after a loop closure takes seconds)."""
+        period = 1.0 / self.node.map_rate
+        while not rospy.is_shutdown():
+            started = time.monotonic()
+            try:
+                self.current_map()
+            except rospy.ROSException:       # shutting down
                 return
-            self._map_version = version
-            robot.session.update_map()
-            cells = robot.session.grid.parameters()
-            path = robot.session.path
-        if not len(cells):
-            return
-        resolution = self.node.map_resolution
-        sigma = robot.config.cells.ellipse_sigma
-        bounds, note = raster_bounds(cells, resolution, sigma, MAX_MAP_MESSAGE_PIXELS,
-                                     path[:, :2] if len(path) else None)
-        if note:
-            rospy.logwarn_throttle(60.0, "/map: " + note)
-        grid = render_occupancy(cells, resolution, sigma, bounds)
-        self.map_pub.publish(conversions.occupancy_grid_msg(grid, self.node.map_frame, rospy.Time.now()))
+            except Exception as error:  # noqa: BLE001 - the map must outlive a publisher's bug
+                import traceback
+
+                rospy.logerr_throttle(10.0, "error while publishing /map: {}\n{}".format(
+                    printable(repr(error), 300), traceback.format_exc(limit=4)))
+            time.sleep(max(0.05, period - (time.monotonic() - started)))
 
     # ------------------------------------------------------------------ poses
     def publish_pose_graph(self) -> None:
         robot = self.robot
         with robot.lock:      # not while the worker adds a keyframe (its pose, then its edge)
             graph = robot.session.backend.pose_graph()
-            version = robot.session.map_version()
+            version = (robot.generation,) + tuple(robot.session.map_version())
             path = robot.session.path
         stamp = rospy.Time.now()
         if graph is not None and version != self._graph_version:

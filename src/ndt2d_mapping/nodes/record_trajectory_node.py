@@ -1,9 +1,11 @@
 """``record_trajectory`` node: the poses of a nav_msgs/Odometry topic (default
 ``/ground_truth/odom``), written as a TUM trajectory file when the node stops, e.g. to
 score a SLAM run against the simulator's truth (``tools/demo.py``).  Parameters:
-``~topic``, ``~output`` (the TUM path), ``~min_step`` (s between poses kept, 0.02)."""
+``~topic``, ``~output`` (the TUM path; a relative one is taken from ``~working_directory``, else the
+node's own folder), ``~min_step`` (s between poses kept, 0.02)."""
 from __future__ import annotations
 
+import os
 import sys
 import threading
 
@@ -12,13 +14,17 @@ from nav_msgs.msg import Odometry as OdometryMsg
 
 from ..errors import InputRejected
 from ..trajectory import write_tum
+from .cli import answer_help
 from .conversions import odometry_from_msg
 
 
 def main():
+    answer_help("record_trajectory", __doc__, whole_doc=True)
     rospy.init_node("record_trajectory")
     topic = str(rospy.get_param("~topic", "/ground_truth/odom"))
     output = str(rospy.get_param("~output", "ground_truth.tum"))
+    # relative to the folder roslaunch was started in (~working_directory), as data_handle's files
+    output = os.path.join(str(rospy.get_param("~working_directory", "") or os.getcwd()), os.path.expanduser(output))
     min_step = float(rospy.get_param("~min_step", 0.02))
     stamps, poses, lock = [], [], threading.Lock()
 

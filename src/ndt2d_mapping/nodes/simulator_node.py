@@ -2,8 +2,8 @@
 
 Subscribes ``/cmd_vel`` (geometry_msgs/Twist).  Publishes, all messages of one physics
 tick with one stamp: ``/clock``, ``/odom`` (nav_msgs/Odometry) with tf
-``odom → base_footprint``, ``/joint_states`` (the wheels, at ``~joint_states_rate``, 20 Hz), ``/laser``
-(sensor_msgs/LaserScan; stamp = first ray) and ``/ground_truth/odom`` (the true 3D pose of
+``odom → base_footprint``, ``/joint_states`` (the wheels, at ``~joint_states_rate``, 20 Hz), ``scan``
+(sensor_msgs/LaserScan; stamp = first ray; ``sim.launch scan_topic:=laser`` remaps it to /laser) and ``/ground_truth/odom`` (the true 3D pose of
 ``base_footprint`` in the ``world`` frame, pitch and roll included).  Services
 ``~pause_physics``, ``~unpause_physics`` and ``~reset`` (std_srvs/Empty).  Parameters:
 ``config/simulator.yaml`` (every key commented there).  The publishers write to their
@@ -33,6 +33,7 @@ from ..sim.robot_description import read_drive_geometry
 from ..sim.simulation import Odometry, Simulation
 from ..sim.worlds import DEFAULT_WORLD, resolve_world
 from . import conversions
+from .cli import answer_help
 
 # s a subscriber may leave a message unread before it is disconnected (wall time).
 SEND_TIMEOUT = 2.0
@@ -63,7 +64,7 @@ class SimulatorNode:
         self.odom_pub = _direct_publisher("odom", OdometryMsg)
         self.truth_pub = _direct_publisher("ground_truth/odom", OdometryMsg)
         self.joint_pub = _direct_publisher("joint_states", JointState)
-        self.laser_pub = _direct_publisher("laser", LaserScan)
+        self.laser_pub = _direct_publisher("scan", LaserScan)
         self.tf_pub = _direct_publisher("/tf", TFMessage)     # what tf2_ros.TransformBroadcaster sends
         self._publishers = (self.clock_pub, self.odom_pub, self.truth_pub, self.joint_pub, self.laser_pub,
                             self.tf_pub)
@@ -255,6 +256,9 @@ def read_params():
 
 
 def main():
+    answer_help("simulator", __doc__, parameters=[(key, value, "") for key, value in NODE_PARAMS.items()] + [
+        ("...", "", "the simulation's own: config/simulator.yaml (every key commented), e.g. ~real_time_factor, "
+                    "~odometry_level, ~laser/beams")], whole_doc=True)
     rospy.init_node("simulator")
     try:
         config, node = read_params()

@@ -29,11 +29,13 @@ from geometry_msgs.msg import Twist
 
 from ..errors import ConfigError
 from ..teleop import KeyboardTeleop, check_non_negative, raw_terminal, read_key, run
+from .cli import answer_help
 
 PARAM_DEFAULTS = (("~speed", 0.5), ("~turn", 1.0), ("~repeat_rate", 10.0), ("~key_timeout", 0.0))
 
 
 def main() -> None:
+    answer_help("teleop_keyboard", __doc__, whole_doc=True)
     rospy.init_node("teleop_keyboard")
     try:
         speed, turn, repeat_rate, key_timeout = (
