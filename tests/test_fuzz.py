@@ -343,3 +343,129 @@ def test_map_loader_on_deep_nesting(tmp_path, depth, kind):
     path.write_text(text)
     with pytest.raises(MapFileError):
         load_map(str(path))
+
+
+# ------------------------------------------------------------------ the pose graph of SLAM maps (second probe)
+@pytest.fixture(scope="module")
+def slam_map_text(tmp_path_factory):
+    """A small SLAM map file of the furnished room (keyframes, edges, map_to_odom)."""
+    from helpers import cast_segments, furnished_room
+    from ndt2d_mapping.laser_poses import FixedSource
+    from ndt2d_mapping.scan import ScanData
+
+    angles = -math.pi + np.arange(720) * (2 * math.pi / 720)
+    session = Session(load_preset("default"), "map")
+    for k in range(30):
+        pose = (0.05 * k, 0.02 * k, 0.01 * k)
+        ranges = cast_segments(furnished_room(), pose, angles)
+        session.process(ScanData(10.0 + 0.1 * k, ranges, -math.pi, angles[-1], 2 * math.pi / 720, range_min=0.1,
+                                 range_max=30.0, frame_id="laser"), FixedSource(pose))
+    path = tmp_path_factory.mktemp("slam") / "slam.yaml"
+    session.save(str(path), png=False, occupancy=False)
+    return MapText(path.read_text())
+
+
+class MapText(str):
+    """A map file's text that hypothesis reports by its length, not in full."""
+
+    def __repr__(self) -> str:
+        return "<map file text, {} characters>".format(len(self))
+
+
+def _yaml_float(value: float) -> str:
+    text = repr(float(value))
+    if "e" in text and "." not in text:
+        mantissa, exponent = text.split("e")
+        text = mantissa + ".0e" + exponent
+    return text.replace("e", "e+") if "e" in text and "e-" not in text and "e+" not in text else text
+
+
+@FUZZ
+@given(data=st.data())
+def test_slam_maps_with_wild_pose_graph_values_load_refused_or_continue(tmp_path, slam_map_text, data):
+    """F1-F4: any finite number (1e300, 4.9e-324, ...) anywhere in the keyframes, edges
+    or map_to_odom: the map is refused (MapFileError naming file and row) or it loads,
+    continues (GTSAM never raises) and its next save reads back."""
+    from helpers import cast_segments, furnished_room
+    from ndt2d_mapping.laser_poses import FixedSource
+    from ndt2d_mapping.scan import ScanData
+
+    lines = slam_map_text.split("\n")
+    tables = {}
+    current = None
+    for i, line in enumerate(lines):
+        if line in ("keyframes:", "edges:"):
+            current = line[:-1]
+        elif current and line.startswith("- ["):
+            tables.setdefault(current, []).append(i)
+        else:
+            current = None
+    correction = next(i for i, line in enumerate(lines) if line.startswith("map_to_odom: "))
+    for _ in range(data.draw(st.integers(1, 3))):
+        value = _yaml_float(data.draw(WILD_FLOAT.filter(math.isfinite)))
+        where = data.draw(st.sampled_from(["keyframes", "edges", "map_to_odom"]))
+        if where == "map_to_odom":
+            fields = lines[correction][len("map_to_odom: ["):-1].split(", ")
+            fields[data.draw(st.integers(0, 2))] = value
+            lines[correction] = "map_to_odom: [" + ", ".join(fields) + "]"
+            continue
+        row = data.draw(st.sampled_from(tables[where]))
+        fields = lines[row][3:-1].split(", ")
+        column = data.draw(st.integers(1, 8) if where == "keyframes" else st.integers(2, 10))
+        fields[column] = value
+        lines[row] = "- [" + ", ".join(fields) + "]"
+    path = tmp_path / "wild.yaml"
+    path.write_text("\n".join(lines))
+    try:
+        session = Session.open(load_preset("default"), str(path), frame_id="map")
+    except MapFileError as error:
+        assert str(error).startswith(str(path) + ": ") and len(str(error)) < 600
+        return
+    angles = -math.pi + np.arange(720) * (2 * math.pi / 720)
+    for k in range(4):
+        pose = (1.5 + 0.05 * k, 0.6, 0.3)
+        ranges = cast_segments(furnished_room(), pose, angles)
+        outcome = session.process(ScanData(20.0 + 0.1 * k, ranges, -math.pi, angles[-1], 2 * math.pi / 720,
+                                           range_min=0.1, range_max=30.0, frame_id="laser"), FixedSource(pose))
+        assert outcome.reason in (None, "bad_pose")
+    again = tmp_path / "again.yaml"
+    session.save(str(again), png=False, occupancy=False)
+    load_map(str(again))
+
+
+@FUZZ
+@given(values=st.lists(WILD_FLOAT, min_size=9, max_size=9))
+def test_a_users_covariance_becomes_one_the_matcher_can_use(values):
+    """F3: whatever the /initialpose covariance holds: None (the default uncertainty) or a
+    symmetric positive-definite matrix with standard deviations 1 cm - 2 km, 0.5 deg - pi."""
+    from ndt2d_mapping.validation import user_pose_covariance
+
+    c = user_pose_covariance(np.array(values).reshape(3, 3), 2000.0)
+    if c is None:
+        return
+    assert np.isfinite(c).all() and np.allclose(c, c.T)
+    stddev = np.sqrt(np.diag(c))
+    assert (stddev >= np.array([0.01, 0.01, math.radians(0.5)]) * (1 - 1e-9)).all()
+    assert (stddev <= np.array([2000.0, 2000.0, math.pi]) * (1 + 1e-9)).all()
+    assert np.linalg.eigvalsh(c)[0] > 0
+
+
+@FUZZ
+@given(offers=st.lists(st.tuples(WILD_FLOAT, WILD_FLOAT, WILD_FLOAT, st.floats(0, 0.5)), max_size=50),
+       scans=st.lists(st.floats(0, 200), max_size=20))
+def test_the_initial_pose_gate_takes_only_bounded_poses(offers, scans):
+    """F2, F8: whatever arrives, what the worker is given lies within max_extent, at most
+    one a second of wall time."""
+    from ndt2d_mapping.initial_pose import InitialPoseGate
+
+    gate = InitialPoseGate(2000.0)
+    wall, taken = 0.0, []
+    for (x, y, stamp, step) in offers:
+        wall += step
+        if gate.offer(abs(stamp) if math.isfinite(stamp) else stamp, [x, y, 0.0], None, 100.0, wall) is None:
+            taken.append(wall)
+        for t in scans[:2]:
+            due = gate.due(t)
+            if due is not None:
+                assert np.isfinite(due[1]).all() and np.abs(due[1][:2]).max() <= 2000.0
+    assert all(b - a >= 1.0 for a, b in zip(taken, taken[1:]))

@@ -226,7 +226,7 @@ def save_map(path: str, grid: NDTGrid, config: Settings, frame_id: str = "odom",
         body += "trajectory_columns: {}\ntrajectory:\n".format(_flow(TRAJECTORY_COLUMNS)) + _rows(trajectory, 0)
         rows_written["trajectory"] = len(trajectory)
     if slam_state is not None:
-        body += _slam_tables(slam_state, rows_written)
+        body += _slam_tables(slam_state, rows_written, config.cells.max_extent)
         header["map_to_odom"] = [float(v) for v in _wrapped(slam_state["map_to_odom"])]
     header["rows"] = rows_written
     text = "# NDT map of ndt2d_mapping (format: README, 'Map file format').\n"
@@ -242,7 +242,7 @@ def _wrapped(poses) -> np.ndarray:
     return poses
 
 
-def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int]) -> str:
+def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int], extent: float = math.inf) -> str:
     """The keyframes (pose, odometry pose, travel, point count; their points as base64
     little-endian float32 x, y pairs in ``keyframe_points``, one string per keyframe) and
     the pose graph's edges (covariance's upper triangle; loop 1 for a loop closure)."""
@@ -250,8 +250,13 @@ def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int]) -> str:
     known = np.isfinite(odom).all(axis=1)
     odom = np.where(known[:, None], odom, 0.0)
     poses = _wrapped(state["poses"])          # a rotation is the same wrapped (the loader wants it so)
+    # The mapper adds keyframes within max_extent less a match's reach (backends.slam); only an
+    # optimisation of a file's keyframes at the bound can move one past it: it is written at
+    # the bound, so that the file always loads.  Travel likewise.
+    poses[:, 0:2] = np.clip(poses[:, 0:2], -extent, extent)
+    travel = np.minimum(np.asarray(state["travel"], dtype=float), MAX_TRAVEL)
     counts = np.asarray(state["point_counts"], dtype=np.int64)
-    frames = np.column_stack([state["stamps"], poses, known.astype(float), odom, state["travel"], counts])
+    frames = np.column_stack([state["stamps"], poses, known.astype(float), odom, travel, counts])
     text = "keyframe_columns: {}\nkeyframes:\n".format(_flow(KEYFRAME_COLUMNS))
     lines = []
     for row in frames:

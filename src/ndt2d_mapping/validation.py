@@ -219,7 +219,11 @@ def covariance_problem(covariance) -> Optional[str]:
     if (stddev < MIN_FILE_STDDEV).any() or (stddev > MAX_FILE_STDDEV).any():
         return "has standard deviations ({:.3g} m, {:.3g} m, {:.3g} rad) outside {:g} to {:g}".format(
             *stddev, MIN_FILE_STDDEV, MAX_FILE_STDDEV)
-    smallest = float(np.linalg.eigvalsh(c / np.outer(stddev, stddev))[0])
+    with np.errstate(over="ignore", invalid="ignore"):
+        correlation = c / np.outer(stddev, stddev)
+    if not (np.isfinite(correlation).all() and (np.abs(correlation) <= 1.0 + 1e-12).all()):
+        return "is not positive definite (a correlation beyond 1)"
+    smallest = float(np.linalg.eigvalsh(correlation)[0])
     if not smallest >= MIN_CORRELATION_EIGENVALUE:
         return "is not positive definite, or too near to singular (its correlation matrix's smallest eigenvalue " \
                "{:.3g}, at least {:g})".format(smallest, MIN_CORRELATION_EIGENVALUE)
@@ -229,11 +233,12 @@ def covariance_problem(covariance) -> Optional[str]:
 def user_pose_covariance(covariance, max_xy: float, min_xy: float = MIN_USER_STDDEV_XY,
                          min_yaw: float = MIN_USER_STDDEV_YAW, max_yaw: float = math.pi):
     """A user's (3, 3) pose covariance (x, y in m, yaw in rad; ``/initialpose``) made one
-    the matcher can use: symmetric, its eigenvalues (translation and rotation each in
-    units of its floor) clipped so that every standard deviation lies within [min_xy,
-    max_xy] m and [min_yaw, max_yaw] rad; None, an unset (all-zero) or non-finite one
-    gives None (the back end's default uncertainty).  A covariance of 1e-300 made every
-    later match fail as singular."""
+    the matcher can use: symmetric; in units of the floors (min_xy, min_yaw) its
+    eigenvalues clipped to 1 ... (max_xy / min_xy)^2 (every direction at least the floor,
+    a condition the matcher can invert); then each standard deviation at most max_xy m,
+    max_yaw rad.  None, an unset (all-zero) or non-finite one gives None (the back end's
+    default uncertainty).  A covariance of 1e-300 made every later match fail as
+    singular."""
     import numpy as np
 
     if covariance is None:
@@ -241,13 +246,14 @@ def user_pose_covariance(covariance, max_xy: float, min_xy: float = MIN_USER_STD
     c = np.asarray(covariance, dtype=float).reshape(3, 3)
     if not np.isfinite(c).all() or not np.any(c):
         return None
-    c = 0.5 * (c + c.T)
     scale = np.array([min_xy, min_xy, min_yaw])
-    values, vectors = np.linalg.eigh(c / np.outer(scale, scale))
-    values = np.clip(values, 1.0, None)
-    unit = (vectors * values) @ vectors.T
+    largest = max(max_xy / min_xy, max_yaw / min_yaw) ** 2
+    with np.errstate(over="ignore", invalid="ignore"):
+        unit = np.clip(c / np.outer(scale, scale), -largest, largest)    # no overflow below
+    unit = 0.5 * (unit + unit.T)
+    values, vectors = np.linalg.eigh(unit)
+    unit = (vectors * np.clip(values, 1.0, largest)) @ vectors.T
     c = 0.5 * (unit + unit.T) * np.outer(scale, scale)
-    # Then each standard deviation at most its bound (the correlations kept).
     stddev = np.sqrt(np.diag(c))
     factor = np.minimum(1.0, np.array([max_xy, max_xy, max_yaw]) / stddev)
     return c * np.outer(factor, factor)
