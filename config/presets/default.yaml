@@ -86,6 +86,16 @@ motion:
   no_odometry_stddev_xy: 0.3
   # ... and this [rad]
   no_odometry_stddev_yaw: 0.17453292519943295
+  # learn the prior's width from the matches' innovations (the coefficients above are then
+  # its floor)
+  adaptive: true
+  # the learnt width starts at this times the floor (wide: nothing is known of the odometry
+  # yet)
+  initial_scale: 3.0
+  # ... and never exceeds this times it
+  max_scale: 30.0
+  # weight of each new innovation in the running mean (about 1/rate matches of memory)
+  learning_rate: 0.05
 
 # ----------------------------------------------------------------------------
 # SLAM and localization: NDT scan matching (slam/matcher.py)
@@ -144,6 +154,32 @@ matcher:
   # a sweeping laser's keyframes: also estimate a yaw-rate error of the motion the scan was
   # de-skewed with and remove it before the points join the map
   skew_correction: false
+  # correlative search: the likelihood raster's pixel (the finest translation step) [m]
+  search_resolution: 0.1
+  # ... its coarse levels (the coarsest step is 2^levels pixels)
+  search_levels: 2
+  # ... the likelihood's standard deviation around a map point [m]
+  search_sigma: 0.1
+  # ... the raster covers the local map this far around the robot [m]
+  search_radius: 30.0
+  # ... scan points scored (a subset of the matched ones)
+  search_points: 150
+  # ... translation window around the prediction: at least, at most (3 sigma of the motion
+  # prior in between) [m]
+  search_window_xy: [0.5, 2.0]
+  # ... heading window: at least, at most [rad]
+  search_window_yaw: [0.4363323129985824, 3.141592653589793]
+  # ... its best distinct poses refined by NDT (the best refined one wins)
+  search_refine: 3
+  # a best score below this fraction of the recent good matches' widens the window (twice
+  # as large, up to its maximum) and searches again
+  search_widen_below: 0.6
+  # a match is accepted only if its correlative score weighed by the prior reaches this
+  # fraction of the recent good matches' scores
+  search_min_posterior: 0.3
+  # scores are weighed by the heavy-tailed (1 + m^2 / 3)^(-3 / k^2), m the Mahalanobis
+  # distance to the prediction under the motion prior: this k (larger: a weaker prior)
+  search_prior_softness: 3.0
 
 # ----------------------------------------------------------------------------
 # SLAM: keyframes and the local map (slam/keyframes.py)
@@ -207,12 +243,24 @@ loop_closure:
   max_ambiguity: 0.9
   # peaks closer than this are the same place [m]
   ambiguity_distance: 1.0
-  # a closure whose chi-square (3 dof) stays above this after optimising is taken out again
-  # (99.9 %: 16.27)
-  max_residual: 16.27
-  # robust kernel of loop edges, so that one wrong closure cannot fold the map (cauchy |
-  # huber | none)
+  # kept for older presets: closures are decided by GNC over the whole graph
+  # (pose_graph.py) (cauchy | huber | none)
   kernel: cauchy
+  # the chain's drift per edge: translation floor ... [m]
+  drift_xy: 0.01
+  # ... plus this times the edge's distance ... [m/m]
+  drift_xy_per_metre: 0.02
+  # ... plus this times its turn [m/rad]
+  drift_xy_per_radian: 0.01
+  # the chain's drift per edge: heading floor ... [rad]
+  drift_yaw: 0.002
+  # ... plus this times the edge's turn ... [rad/rad]
+  drift_yaw_per_radian: 0.01
+  # ... plus this times its distance [rad/m]
+  drift_yaw_per_metre: 0.004
+  # a closure whose correction, against the chain's drift between its keyframes, has a
+  # chi-square (3 dof) above this is refused (99.9 %: 16.27)
+  max_correction: 16.27
 
 # ----------------------------------------------------------------------------
 # localization in a saved map (slam/localizer.py)
@@ -285,3 +333,8 @@ node:
   diagnostics_rate: 1.0
   # time to wait for tf at a scan's times before skipping it [s]
   transform_timeout: 0.3
+  # the LaserScan topic (slam_toolbox's scan_topic; or remap scan, e.g. to /laser)
+  scan_topic: scan
+  # use one scan of every this many (gmapping's and slam_toolbox's throttle_scans; the
+  # others are counted as scans_throttled)
+  throttle_scans: 1

@@ -143,10 +143,16 @@ def nested_values(values: Mapping[str, Any], where: str = "") -> Dict[str, Any]:
 
 
 def settings_from_dict(values: Optional[Mapping[str, Any]], base: Optional[Settings] = None,
-                       where: str = "") -> Settings:
+                       where: str = "", ignore_unknown: bool = False) -> Settings:
     """:class:`Settings` from nested (or old flat) ``values`` over ``base`` (default: the
-    defaults); every value checked, every error naming its key (after ``where``)."""
+    defaults); every value checked, every error naming its key (after ``where``).
+    ``ignore_unknown``: keys this version does not know are left out (a map file's record
+    of how it was built, written by another version) instead of refused."""
     values = dict(values or {})
+    if ignore_unknown:
+        known = set(schema.keys(Settings))
+        flat = schema.flatten(nested_values(values, where))
+        values = schema.nest({k: v for k, v in flat.items() if k in known})
     try:
         return schema.build(Settings, nested_values(values, where), base=base or Settings())
     except ConfigError as error:

@@ -162,7 +162,7 @@ def _rotated(points: np.ndarray, yaws: np.ndarray) -> np.ndarray:
     return np.stack([c * x - s * y, s * x + c * y], axis=-1)
 
 
-def _prior_weight(poses: np.ndarray, prior_pose, prior_information, softness: float) -> np.ndarray:
+def prior_weight(poses: np.ndarray, prior_pose, prior_information, softness: float) -> np.ndarray:
     """(1 + m²/3)^(−1/k²) of poses (…, 3) under the prior (module docstring)."""
     d = poses - prior_pose
     d[..., 2] = np.remainder(d[..., 2] + math.pi, 2 * math.pi) - math.pi
@@ -174,6 +174,15 @@ def _normalised(values: np.ndarray, known: np.ndarray, min_known: float) -> np.n
     """Σ values / max(Σ known, min_known · N) over the points (axis 1)."""
     count = values.shape[1]
     return values.sum(axis=1) / np.maximum(known.sum(axis=1), min_known * count)
+
+
+def score(grid: CorrelativeGrid, points: np.ndarray, pose, min_known: float = 0.4) -> float:
+    """The fine raster's normalised score of ``points`` (N, 2, own frame) at ``pose`` (3,)."""
+    ij = grid.pixels(_rotated(np.asarray(points, dtype=float).reshape(-1, 2), np.array([pose[2]]))[0] +
+                     np.asarray(pose, dtype=float)[:2])
+    values = grid.values(0, ij[None, :, 0], ij[None, :, 1])
+    known = grid.known_values(ij[None, :, 0], ij[None, :, 1])
+    return float(_normalised(values, known, min_known)[0])
 
 
 def search(grid: CorrelativeGrid, points: np.ndarray, centre, window: float, yaw_window: float,
@@ -207,7 +216,7 @@ def search(grid: CorrelativeGrid, points: np.ndarray, centre, window: float, yaw
     ty = centre[1] + offsets * r
     poses = np.stack(np.broadcast_arrays(tx[None, :, None], ty[None, None, :], yaws[:, None, None]), axis=-1)
     weighted = coarse if prior is None else \
-        coarse * _prior_weight(poses + np.array([0.5, 0.5, 0.0]) * (width * r), prior[0], prior[1], prior_softness)
+        coarse * prior_weight(poses + np.array([0.5, 0.5, 0.0]) * (width * r), prior[0], prior[1], prior_softness)
     order = np.argsort(weighted, axis=None)[::-1][:candidates]
     fine_step = fine_yaw_step if fine_yaw_step is not None else yaw_step / 4
     fine_count = int(math.floor(0.5 * yaw_step / fine_step + 1e-9)) if fine_step > 0 else 0
@@ -223,7 +232,7 @@ def search(grid: CorrelativeGrid, points: np.ndarray, centre, window: float, yaw
         fx = centre[0] + (offsets[a] + sub) * r
         fy = centre[1] + (offsets[b] + sub) * r
         f_poses = np.stack(np.broadcast_arrays(fx[None, :, None], fy[None, None, :], f_yaws[:, None, None]), axis=-1)
-        f_weighted = fine if prior is None else fine * _prior_weight(f_poses, prior[0], prior[1], prior_softness)
+        f_weighted = fine if prior is None else fine * prior_weight(f_poses, prior[0], prior[1], prior_softness)
         k = np.unravel_index(int(np.argmax(f_weighted)), fine.shape)
         found.append(Candidate(float(f_weighted[k]), float(fine[k]), f_poses[k].copy()))
     found.sort(key=lambda c: -c.score)

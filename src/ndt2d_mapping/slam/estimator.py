@@ -21,6 +21,7 @@ import numpy as np
 
 from .. import se2
 from .keyframes import Keyframe, KeyframeConfig, KeyframeStore
+from .drift import ChainDrift, consistency, edge_variance
 from .loop_closure import LoopCandidate, LoopCloser, LoopConfig
 from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match, unskew, voxel_filter, voxel_indices
 from .motion import MotionConfig, MotionPrior
@@ -60,6 +61,7 @@ class SlamStatistics:
     loop_searches: int = 0
     loops_closed: int = 0
     loops_removed: int = 0
+    loops_inconsistent: int = 0      # verified closures refused: more correction than the chain could drift
     graph_errors: int = 0            # optimisations GTSAM could not do (recovered: the edge weakened)
     matching_time: float = 0.0
     loop_time: float = 0.0
@@ -92,6 +94,7 @@ class SlamEstimator:
         self.keyframes = KeyframeStore(self.keyframe_config.resolution, self.keyframe_config.max_points)
         self.graph = PoseGraph(kernel=self.loop_config.kernel)
         self.loops = LoopCloser(self.loop_config, self.matcher)
+        self.drift = ChainDrift()                  # the chain's drift between keyframes (loop closure)
         self.stats = SlamStatistics()
         self.last_error: Optional[str] = None     # the last optimisation GTSAM could not do
         self.local_map: Optional[LocalMap] = None
@@ -256,7 +259,8 @@ class SlamEstimator:
             else:
                 covariance = prior.covariance
             relative = se2.between(self.graph.poses[previous], pose)
-            self.graph.add_edge(previous, key, relative, covariance_to_local(covariance, pose[2]), ODOMETRY)
+            edge = self.graph.add_edge(previous, key, relative, covariance_to_local(covariance, pose[2]), ODOMETRY)
+            self.drift.add(edge.covariance + edge_variance(relative, self.loop_config))
         started = time.perf_counter()
         try:
             self.graph.optimise()
@@ -279,17 +283,27 @@ class SlamEstimator:
         started = time.perf_counter()
         loops = self.loops
         loops.last_search = j
-        candidates = loops.candidates(self.graph.poses, self.keyframes.travel, j, self.keyframe_config.local_map_keyframes)
+        poses = self.graph.poses
+        self.drift.refresh(poses)
+        candidates = loops.candidates(poses, self.keyframes.travel, j, self.keyframe_config.local_map_keyframes,
+                                      drift=lambda i: math.sqrt(self.drift.between(i, j, poses)[0]))
         if candidates:
             self.stats.loop_searches += 1
         found: List[Edge] = []
         for i, radius in candidates:
-            verified: Optional[LoopCandidate] = loops.verify(self.keyframes, self.graph.poses, i, j, radius)
+            path = self.drift.between(i, j, poses)
+            yaw_window = min(self.loop_config.search_yaw, 3.0 * math.sqrt(path[1]) + math.radians(2.0))
+            verified: Optional[LoopCandidate] = loops.verify(self.keyframes, poses, i, j, radius, yaw_window)
             if verified is None:
                 continue
-            relative = se2.between(self.graph.poses[i], verified.pose)
-            found.append(self.graph.add_edge(i, j, relative, covariance_to_local(verified.covariance, verified.pose[2]),
-                                             LOOP))
+            relative = se2.between(poses[i], verified.pose)
+            covariance = covariance_to_local(verified.covariance, verified.pose[2])
+            # The correction must be a drift the path between i and j could have (drift.py).
+            if consistency(se2.between(poses[i], poses[j]), relative, path, covariance) > \
+                    self.loop_config.max_correction:
+                self.stats.loops_inconsistent += 1
+                continue
+            found.append(self.graph.add_edge(i, j, relative, covariance, LOOP))
         closed = 0
         if found:
             before = {id(e) for e in self.graph.loops()}
@@ -363,11 +377,16 @@ class SlamEstimator:
                                                        None if np.isnan(odom[k]).any() else odom[k],
                                                        float(state["travel"][k])))
             estimator.graph.add_pose(poses[k])
+        into: Dict[int, np.ndarray] = {}
         for row, kind in zip(np.asarray(state["edges"], dtype=float).reshape(-1, 11), state["edge_kinds"]):
             covariance = np.zeros((3, 3))
             covariance[np.triu_indices(3)] = row[5:11]
             covariance = covariance + np.triu(covariance, 1).T
-            estimator.graph.add_edge(int(row[0]), int(row[1]), row[2:5], covariance, kind, kept=True)
+            edge = estimator.graph.add_edge(int(row[0]), int(row[1]), row[2:5], covariance, kind, kept=True)
+            if kind != LOOP:
+                into[edge.j] = edge.covariance + edge_variance(edge.relative, estimator.loop_config)
+        for k in range(1, len(poses)):      # the chain's drift: the edge into each keyframe (else a wide one)
+            estimator.drift.add(into.get(k, np.diag([1.0, 1.0, 1.0])))
         if len(poses):
             estimator.graph.optimise()
         estimator.stats.keyframes = len(poses)
@@ -399,10 +418,12 @@ class SlamEstimator:
         self.keyframes.add(stamp, points, odom, travel)
         key = self.graph.add_pose(pose, prior_covariance=None if result.success else prior.covariance)
         if result.success:
-            self.graph.add_edge(nearest, key, se2.between(self.graph.poses[nearest], pose),
-                                covariance_to_local(result.covariance, pose[2]), ODOMETRY)
+            relative = se2.between(self.graph.poses[nearest], pose)
+            edge = self.graph.add_edge(nearest, key, relative, covariance_to_local(result.covariance, pose[2]), ODOMETRY)
+            self.drift.add(edge.covariance + edge_variance(relative, self.loop_config))
             self.stats.matched += 1
         else:
+            self.drift.add(prior.covariance)
             self.stats.failed[result.reason] = self.stats.failed.get(result.reason, 0) + 1
         try:
             self.graph.optimise()

@@ -63,10 +63,19 @@ class LoopConfig:
                                 "this fraction of the best: a corridor or a row of identical rooms is not a place",
                                 ge=0, le=1)
     ambiguity_distance: float = knob(1.0, "peaks closer than this are the same place", "m", gt=0)
-    max_residual: float = knob(16.27, "a closure whose chi-square (3 dof) stays above this after optimising is "
-                               "taken out again (99.9 %: 16.27)", gt=0)
-    kernel: str = knob("cauchy", "robust kernel of loop edges, so that one wrong closure cannot fold the map",
-                       choices=KERNELS)
+    kernel: str = knob("cauchy", "kept for older presets: closures are decided by GNC over the whole graph "
+                       "(pose_graph.py)", choices=KERNELS)
+    # How far the chain may drift between two keyframes (drift.py): the heading window of
+    # a search and the consistency test of a closure.  Each edge adds sigma_xy = drift_xy +
+    # drift_xy_per_metre * distance + drift_xy_per_radian * turn, and likewise for the heading.
+    drift_xy: float = knob(0.01, "the chain's drift per edge: translation floor ...", "m", ge=0)
+    drift_xy_per_metre: float = knob(0.02, "... plus this times the edge's distance ...", "m/m", ge=0)
+    drift_xy_per_radian: float = knob(0.01, "... plus this times its turn", "m/rad", ge=0)
+    drift_yaw: float = knob(0.002, "the chain's drift per edge: heading floor ...", "rad", ge=0)
+    drift_yaw_per_radian: float = knob(0.01, "... plus this times the edge's turn ...", "rad/rad", ge=0)
+    drift_yaw_per_metre: float = knob(0.004, "... plus this times its distance", "rad/m", ge=0)
+    max_correction: float = knob(16.27, "a closure whose correction, against the chain's drift between its "
+                                 "keyframes, has a chi-square (3 dof) above this is refused (99.9 %: 16.27)", gt=0)
 
     def validate(self) -> "LoopConfig":
         return check(self, "loop_closure.")
@@ -164,17 +173,24 @@ class LoopCloser:
         self.verified = 0
         self.rejected = 0
 
-    def candidates(self, poses: np.ndarray, travel: np.ndarray, j: int, local_window: int) -> List[Tuple[int, float]]:
-        """[(keyframe i, search radius)] for keyframe ``j``, nearest first."""
+    def candidates(self, poses: np.ndarray, travel: np.ndarray, j: int, local_window: int,
+                   drift=None) -> List[Tuple[int, float]]:
+        """[(keyframe i, search radius)] for keyframe ``j``, nearest first.  ``drift``:
+        σ_xy (m) the chain may have drifted between keyframe i and ``j`` (a function of
+        i; the radius is ``search_radius`` + 3σ), else ``drift_rate`` × the path since
+        the last closure."""
         cfg = self.config
         old = np.arange(max(0, j - local_window))
         old = old[travel[j] - travel[old] >= cfg.min_travel]
         if not len(old):
             return []
-        since = travel[j] - travel[old]
-        if self.last_closure_travel is not None:
-            since = np.minimum(since, travel[j] - self.last_closure_travel)
-        radius = np.minimum(cfg.max_search_radius, cfg.search_radius + cfg.drift_rate * since)
+        if drift is not None:
+            radius = np.minimum(cfg.max_search_radius, cfg.search_radius + 3.0 * np.array([drift(i) for i in old]))
+        else:
+            since = travel[j] - travel[old]
+            if self.last_closure_travel is not None:
+                since = np.minimum(since, travel[j] - self.last_closure_travel)
+            radius = np.minimum(cfg.max_search_radius, cfg.search_radius + cfg.drift_rate * since)
         distance = se2.distance(poses[old], poses[j])
         near = distance <= radius
         chosen: List[Tuple[int, float]] = []
@@ -199,9 +215,11 @@ class LoopCloser:
             return False
         return j - self.last_search >= self.config.search_interval
 
-    def verify(self, keyframes, poses: np.ndarray, i: int, j: int, radius: float) -> Optional[LoopCandidate]:
+    def verify(self, keyframes, poses: np.ndarray, i: int, j: int, radius: float,
+               yaw_window: Optional[float] = None) -> Optional[LoopCandidate]:
         """Match keyframe ``j`` (with the ``query_keyframes`` before it) against the submap
-        around old keyframe ``i``; a :class:`LoopCandidate` if accepted, else None."""
+        around old keyframe ``i`` within ``radius`` and ``yaw_window`` (default
+        ``search_yaw``); a :class:`LoopCandidate` if accepted, else None."""
         cfg = self.config
         half = cfg.submap_keyframes // 2
         submap_indices = range(max(0, i - half), min(len(keyframes), i + half + 1))
@@ -211,7 +229,8 @@ class LoopCloser:
         query = voxel_filter(keyframes.points_in_frame(poses, query_indices, j), self.matcher.query_resolution)
         if len(submap) < 50 or len(query) < self.matcher.min_points:
             return None
-        found = find_place(submap, query, poses[j], radius, cfg.search_yaw, self.matcher, cfg)
+        found = find_place(submap, query, poses[j], radius, cfg.search_yaw if yaw_window is None else yaw_window,
+                           self.matcher, cfg)
         if found is None:
             self.rejected += 1
             return None

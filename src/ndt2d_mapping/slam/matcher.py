@@ -43,6 +43,8 @@ from ..ndt.score import Evaluation, NDTTarget
 
 # Chi-square 99.9 % quantile with 3 degrees of freedom: the prior's consistency gate.
 CHI2_3DOF_999 = 16.266
+# A refinement that moves its start further than this left the start's basin: diverged.
+MAX_REFINEMENT = (0.5, math.radians(10.0))
 
 # Why a match was not trusted.
 OK = "ok"
@@ -50,6 +52,8 @@ FEW_POINTS = "few_points"
 LOW_OVERLAP = "low_overlap"
 INCONSISTENT = "inconsistent_with_prior"
 NOT_CONVERGED = "not_converged"
+DIVERGED = "diverged_from_search"
+IMPLAUSIBLE = "implausible_correction"     # far from the prediction and not a good enough fit
 
 
 @dataclass(frozen=True)
@@ -101,9 +105,12 @@ class MatcherConfig:
                                                gt=0, length=2)
     search_window_yaw: Tuple[float, ...] = knob((math.radians(25.0), math.pi), "... heading window: at least, "
                                                 "at most [rad]", gt=0, le=math.pi, length=2)
+    search_refine: int = knob(3, "... its best distinct poses refined by NDT (the best refined one wins)", ge=1)
     search_widen_below: float = knob(0.6, "a best score below this fraction of the recent good matches' widens "
                                      "the window (twice as large, up to its maximum) and searches again",
                                      ge=0, le=1)
+    search_min_posterior: float = knob(0.3, "a match is accepted only if its correlative score weighed by the "
+                                       "prior reaches this fraction of the recent good matches' scores", ge=0, le=1)
     search_prior_softness: float = knob(3.0, "scores are weighed by the heavy-tailed (1 + m^2 / 3)^(-3 / k^2), m "
                                         "the Mahalanobis distance to the prediction under the motion prior: this k "
                                         "(larger: a weaker prior)", gt=0)
@@ -398,7 +405,7 @@ def _newton(objective: "_Objective", pose: np.ndarray, ev, value, gradient, hess
 
 def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prior] = None,
           config: Optional[MatcherConfig] = None, levels: Optional[Sequence[int]] = None,
-          search_yaw: float = 0.0, times: Optional[np.ndarray] = None) -> MatchResult:
+          search_yaw: float = 0.0, times: Optional[np.ndarray] = None, gate: bool = True) -> MatchResult:
     """Register ``points`` (N, 2, in the scan's frame) to ``local_map``, starting at
     ``initial`` (x, y, θ), the scan frame's pose in the map frame.
 
@@ -407,6 +414,8 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
     local map's levels to use (default: all, coarse to fine); ``search_yaw`` (rad): first
     try headings within ±search_yaw of the initial one (steps of ``yaw_search_step``) at
     the coarsest level, for starts further off in rotation than Newton's basin;
+    ``gate``: refuse a result further from the prior than it allows (off: the start came
+    from a search that bounded it already);
     ``times`` (N,): each point's ray time after the scan's stamp (s), to estimate the
     de-skewing's yaw-rate error too (``result.skew``, rad/s; the result's pose then
     belongs to ``unskew(points, times, result.skew)``)."""
@@ -475,7 +484,7 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
         result.correction = float(d @ prior.information @ d)
     if overlap < config.min_overlap:
         result.success, result.reason = False, LOW_OVERLAP
-    elif prior is not None and result.correction > CHI2_3DOF_999:
+    elif gate and prior is not None and result.correction > CHI2_3DOF_999:
         result.success, result.reason = False, INCONSISTENT
     if not result.success:
         result.converged_pose = result.pose

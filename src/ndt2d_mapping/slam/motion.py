@@ -51,11 +51,34 @@ class MotionConfig:
         return check(self, "motion.")
 
 
+# Below this translation, the direction of a step is the odometry's own jitter, not a turn.
+TURN_TRANSLATION = 0.05     # m
+
+
+def turning(delta: np.ndarray) -> float:
+    """How much a step of relative motion ``delta`` (3,) turns [rad]: the odometry motion
+    model's rotations (Thrun, Burgard, Fox ch. 5.4) - towards the direction of travel
+    (δrot1), then to the final heading (δrot2) - |δrot1| + |δrot2|, blended in over the
+    first ``TURN_TRANSLATION`` of translation (a robot turning on the spot while it creeps
+    a few centimetres sideways turns twice, in wheel terms; a still robot's jitter does
+    not); |Δθ| when it barely moves.  Odometry errs with how much the wheels turned, so the
+    prior's heading deviation grows with this, not with the net change of heading alone."""
+    distance, net = math.hypot(delta[0], delta[1]), abs(math.remainder(delta[2], 2 * math.pi))
+    if distance <= 0.0:
+        return net
+    first = math.atan2(delta[1], delta[0])
+    if abs(first) > math.pi / 2:          # driving backwards: the rotations to the reversed direction
+        first = math.remainder(first + math.pi, 2 * math.pi)
+    second = math.remainder(delta[2] - first, 2 * math.pi)
+    blend = min(1.0, distance / TURN_TRANSLATION)
+    return (1.0 - blend) * net + blend * (abs(first) + abs(second))
+
+
 def odometry_growth(config: MotionConfig, delta: np.ndarray) -> Tuple[float, float]:
     """(σ_xy, σ_yaw) the odometry's error grows by over the relative motion ``delta``
     (3,) (without the base standard deviations)."""
-    distance, turn = math.hypot(delta[0], delta[1]), abs(delta[2])
-    return config.xy_per_metre * distance, config.yaw_per_radian * turn + config.yaw_per_metre * distance
+    distance = math.hypot(delta[0], delta[1])
+    return config.xy_per_metre * distance, config.yaw_per_radian * turning(delta) + config.yaw_per_metre * distance
 
 
 def predict(config: MotionConfig, last_pose: np.ndarray, last_odom: Optional[np.ndarray],

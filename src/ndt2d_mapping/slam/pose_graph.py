@@ -245,7 +245,7 @@ class PoseGraph:
         self._isam = isam
         self._poses = self._extract(isam.calculateEstimate())
 
-    def close_loops(self, candidates: List[Edge], max_iterations: int = 100) -> Dict[int, bool]:
+    def close_loops(self, candidates: List[Edge]) -> Dict[int, bool]:
         """Decide the candidate closures (and re-decide the kept ones) by GNC over the whole
         graph, the chain and priors known inliers; then rebuild ISAM2 with the kept ones
         (module docstring).  Returns {id(edge): kept} for every closure judged."""
@@ -260,7 +260,6 @@ class PoseGraph:
             params = gtsam.GncLMParams()
             params.setLossType(gtsam.GncLossType.TLS)
             params.setKnownInliers([i for i in range(graph.size()) if i not in set(indices)])
-            params.setMaxIterations(max_iterations)
             optimizer = gtsam.GncLMOptimizer(graph, initial, params)
             optimizer.setInlierCostThresholdsAtProbability(0.99)
             values = optimizer.optimize()

@@ -10,8 +10,9 @@ from typing import Optional
 
 import numpy as np
 
-from .correlative import search
-from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match
+from .correlative import prior_weight, score, search
+from .. import se2
+from .matcher import DIVERGED, IMPLAUSIBLE, MAX_REFINEMENT, LocalMap, MatcherConfig, MatchResult, Prior, match
 
 
 def yaw_step_for(points: np.ndarray, pixel: float) -> float:
@@ -34,10 +35,15 @@ def register(local_map: LocalMap, query: np.ndarray, prior: Prior, config: Match
              typical_score: float = 0.5, times: Optional[np.ndarray] = None) -> MatchResult:
     """``query`` (N, 2, the scan's frame) registered to ``local_map`` around
     ``prior.pose``.  The window: 3σ of ``prior`` clipped to the configured least and most;
-    while the best correlative score is below ``search_widen_below`` × ``typical_score``
-    (the recent good matches'), searched again twice as wide with the prior's deviations
-    doubled, and the search whose best fits best wins.  The result's ``search_score`` is
-    the correlative score of its start."""
+    the search's best ``search_refine`` distinct poses are refined by NDT, and the refined
+    match with the best correlative score there weighed by the prior wins; while that fails, or its
+    correlative score is below ``search_widen_below`` × ``typical_score`` (the recent good
+    matches'), the search is done again twice as wide with the prior's deviations doubled.
+    A refined match is accepted only if its correlative score weighed by the motion prior
+    reaches ``search_min_posterior`` × ``typical_score``: with the heavy-tailed prior, a fit
+    as good as usual may correct the odometry by about twelve of its deviations, a poorer
+    one by less (a look-alike a quarter turn away is refused).  The result's
+    ``search_score`` is the correlative score of its start."""
     prediction = prior.pose
     sxy = math.sqrt(max(prior.covariance[0, 0], prior.covariance[1, 1]))
     syaw = math.sqrt(prior.covariance[2, 2])
@@ -49,29 +55,55 @@ def register(local_map: LocalMap, query: np.ndarray, prior: Prior, config: Match
     points = subsample(query, config.search_points)
     pixel = config.search_resolution * (1 << config.search_levels)
     yaw_step = yaw_step_for(points, pixel)
-    best = None
-    information = prior.information
+    best = None            # (posterior, result) of the best refined match so far
     widened = 1.0
     while True:
-        gate = Prior.diagonal(prediction, max(sxy, window_xy / 3.0), max(syaw, window_yaw / 3.0))
-        found = search(raster, points, prediction, window_xy, window_yaw, yaw_step,
-                       prior=(prediction, information / (widened * widened)),
+        information = prior.information / (widened * widened)
+        found = search(raster, points, prediction, window_xy, window_yaw, yaw_step, prior=(prediction, information),
                        prior_softness=config.search_prior_softness)
-        if found and (best is None or found[0].raw > best[0].raw):
-            best = (found[0], gate)
-        good = best is not None and best[0].raw >= config.search_widen_below * typical_score
-        if good or (window_xy >= high_xy and window_yaw >= high_yaw):
+        # The NDT pull: the motion prior as the search weighed it (the search bounded the
+        # result already: no consistency gate, but no wandering off its start).
+        pull = Prior(prediction, prior.covariance * (widened * widened))
+        refined = []
+        for candidate in found:
+            if len(refined) >= config.search_refine:
+                break
+            if any(se2.distance(candidate.pose, c.pose) < 0.15 and se2.angle_difference(candidate.pose, c.pose) <
+                   math.radians(1.5) for c, _ in refined):
+                continue                    # the same basin as one refined already
+            result = match(local_map, query, candidate.pose, pull, config, levels=[local_map.level_count - 1],
+                           times=times, gate=False)
+            if result.success and (se2.distance(result.pose, candidate.pose) > MAX_REFINEMENT[0] or
+                                   se2.angle_difference(result.pose, candidate.pose) > MAX_REFINEMENT[1]):
+                result.success, result.reason = False, DIVERGED
+                result.pose = prediction.copy()
+            result.search_score = candidate.raw
+            refined.append((candidate, result))
+        for candidate, result in refined:
+            # The refined poses' correlative scores weighed by the prior (the motion prior
+            # itself, not the weakened one of a wider search) decide; a match far from the
+            # prediction must fit well to be believed (a confident wrong edge folds the map;
+            # a failed match keeps the odometry with its uncertainty).
+            if result.success:
+                posterior = score(raster, points, result.pose) * float(prior_weight(
+                    result.pose, prediction, prior.information, config.search_prior_softness))
+                if posterior < config.search_min_posterior * typical_score:
+                    result.success, result.reason = False, IMPLAUSIBLE
+                    result.pose = prediction.copy()
+            else:
+                posterior = -1.0
+            if best is None or (result.success, posterior) > (best[1].success, best[0]):
+                best = (posterior, result)
+        if best is not None and best[1].success and best[1].search_score >= config.search_widen_below * typical_score:
+            break
+        if window_xy >= high_xy and window_yaw >= high_yaw:
             break
         # Nothing fits near the prediction: the odometry is off by more than its prior
         # says (a wheel slipped while turning on the spot): a wider window, a weaker prior.
         window_xy, window_yaw = min(high_xy, 2.0 * window_xy), min(high_yaw, 2.0 * window_yaw)
         widened *= 2.0
     if best is None:
-        gate = Prior.diagonal(prediction, max(sxy, window_xy / 3.0), max(syaw, window_yaw / 3.0))
-        result = match(local_map, query, prediction, gate, config, levels=[local_map.level_count - 1], times=times)
+        result = match(local_map, query, prediction, prior, config, levels=[local_map.level_count - 1], times=times)
         result.search_score = 0.0
         return result
-    candidate, gate = best
-    result = match(local_map, query, candidate.pose, gate, config, levels=[local_map.level_count - 1], times=times)
-    result.search_score = candidate.raw
-    return result
+    return best[1]
