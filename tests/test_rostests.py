@@ -12,6 +12,7 @@ import pytest
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TESTS = sorted(glob.glob(os.path.join(HERE, "*.test")))
+NEEDS_DISPLAY = {"window.test"}          # run under xvfb-run (a TkAgg map window); skipped without it
 
 
 def failures_in(results_dir):
@@ -36,8 +37,13 @@ def test_rostest(launch_file, tmp_path):
     env = dict(os.environ)
     env["ROS_HOME"] = str(tmp_path / "ros_home")            # logs and JUnit results of this run only
     env["ROS_TEST_RESULTS_DIR"] = str(tmp_path / "results")
-    process = subprocess.run(["rostest", launch_file], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                             env=env, timeout=1500)
+    command = ["rostest", launch_file]
+    if os.path.basename(launch_file) in NEEDS_DISPLAY:
+        if shutil.which("xvfb-run") is None:
+            pytest.skip("{} needs xvfb-run (apt-get install xvfb) for its display".format(os.path.basename(launch_file)))
+        env.pop("DISPLAY", None)
+        command = ["xvfb-run", "-a", "-s", "-screen 0 1024x768x24"] + command
+    process = subprocess.run(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env, timeout=1500)
     output = process.stdout.decode(errors="replace")
     failures = failures_in(str(tmp_path / "results"))
     assert process.returncode == 0 and not failures, "rostest {} failed (exit {}):\n{}\n--- output (tail) ---\n{}".format(
