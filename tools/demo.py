@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """make demo: simulator + mapping + route driver on a shipped world, headless, through
-ROS (roslaunch demo.launch); then maps/<world>.yaml and .png and a short summary.
+ROS (roslaunch demo.launch, with a master of its own on a free port: a master already
+running is not touched, and nothing - /use_sim_time, the nodes' parameters - is left
+behind); then maps/<world>.yaml and .png and a short summary.
 
     python tools/demo.py [--world willow_garage] [--preset default] [--odometry encoders|world]
                          [--odometry-noise none|low|moderate|bad] [--record-bag FILE]
@@ -9,6 +11,7 @@ import argparse
 import importlib
 import os
 import re
+import socket
 import subprocess
 import sys
 import time
@@ -32,6 +35,13 @@ def _import_pybullet_quietly() -> None:
         os.dup2(saved, 1)
         os.close(saved)
         os.close(devnull)
+
+
+def free_port() -> int:
+    """A TCP port nothing listens on now (for the demo's own master)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def main() -> int:
@@ -65,11 +75,14 @@ def main() -> int:
         command.append("real_time_factor:={:g}".format(args.real_time_factor))
     if args.record_bag:
         command.append("record_bag:=" + os.path.abspath(args.record_bag))
-    print("$ " + " ".join(command), flush=True)
+    port = free_port()
+    command[1:1] = ["-p", str(port)]       # roslaunch starts a master there, and stops it at the end
+    env = dict(os.environ, ROS_MASTER_URI="http://127.0.0.1:{}".format(port), PWD=ROOT)
+    print("$ ROS_MASTER_URI={} {}".format(env["ROS_MASTER_URI"], " ".join(command)), flush=True)
     started = time.monotonic()
     before = os.stat(target).st_mtime if os.path.exists(target) else None
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, bufsize=1,
-                               universal_newlines=True)
+                               universal_newlines=True, env=env, cwd=ROOT)
     try:
         route_time = None
         for line in process.stdout:

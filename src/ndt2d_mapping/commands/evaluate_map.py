@@ -1,5 +1,6 @@
 """evaluate_map: put numbers on a map.
 
+    evaluate_map maps/rooms.yaml                             # the map's own facts: cells, keyframes, extent, ...
     evaluate_map maps/obstacles.yaml --world obstacles       # against the world's true surfaces
     evaluate_map --log csail-corrected.log.gz                # real data: even scans build, odd ones score
     evaluate_map maps/rooms.yaml --world rooms --json
@@ -93,6 +94,75 @@ def evaluate_against_world(map_path: str, world: str, height: float = None) -> D
     return score_world(loaded.grid, loaded.config, world_obj, loaded.trajectory, height).as_dict()
 
 
+def map_facts(map_path: str) -> Dict[str, object]:
+    """What a map file holds, without a world to score it against: cells, keyframes,
+    loop closures, extent, bytes, frame, preset, when and by which session it was made,
+    and the statistics saved with it."""
+    import os
+
+    import numpy as np
+
+    from ..mapfile import load_map, read_header
+    from ..occupancy import map_bounds
+
+    loaded = load_map(map_path)
+    header = read_header(map_path) or {}
+    config = loaded.config
+    cells = loaded.grid.parameters()
+    bounds = map_bounds(cells, config.cells.ellipse_sigma)
+    state = loaded.slam_state
+    path = np.asarray(loaded.trajectory, dtype=float).reshape(-1, 3)
+    stats = dict(loaded.statistics or {})
+    facts = {
+        "map": map_path, "format": "{} version {}".format(header.get("format", "ndt2d_map"), loaded.version),
+        "frame": loaded.frame_id, "preset": config.preset, "backend": config.backend,
+        "cell_size": config.cells.cell_size, "cell_update": config.cells.cell_update,
+        "created": header.get("created"), "session": (header.get("session") or {}).get("id"),
+        "cells": len(loaded.grid), "cells_drawn": len(cells),
+        "keyframes": None if state is None else int(len(state["poses"])),
+        "loop_closures": None if state is None else int(sum(1 for kind in state["edge_kinds"] if kind == "loop")),
+        "extent_m": None if bounds is None else [round(bounds[2] - bounds[0], 2), round(bounds[3] - bounds[1], 2)],
+        "bounds_m": None if bounds is None else [round(v, 2) for v in bounds],
+        "path_m": round(float(np.hypot(*np.diff(path[:, :2], axis=0).T).sum()), 2) if len(path) > 1 else 0.0,
+        "file_bytes": os.path.getsize(map_path), "map_bytes": loaded.grid.nbytes(),
+        "keyframe_points": None if state is None else int(np.sum(state["point_counts"])),
+        "statistics": stats,
+    }
+    return facts
+
+
+def facts_report(facts: Dict[str, object]) -> str:
+    """:func:`map_facts` as lines for the terminal."""
+    stats = facts["statistics"]
+    skipped = ", ".join("{} {}".format(v, k) for k, v in sorted((stats.get("scans_skipped") or {}).items())) or "none"
+    extent = facts["extent_m"]
+    lines = [
+        ("file", "{} ({}, {:,} bytes)".format(facts["map"], facts["format"], facts["file_bytes"])),
+        ("frame", facts["frame"]),
+        ("preset", "{} (backend {}, {} m cells, {})".format(facts["preset"], facts["backend"], facts["cell_size"],
+                                                          facts["cell_update"])),
+        ("created", "{}{}".format(facts["created"] or "unknown",
+                                  " (session {})".format(facts["session"]) if facts["session"] else "")),
+        ("cells", "{:,} ({:,} drawn), {:,} bytes in memory".format(facts["cells"], facts["cells_drawn"],
+                                                                 facts["map_bytes"])),
+        ("keyframes", "none (a preset that trusts its poses)" if facts["keyframes"] is None else
+         "{:,} ({:,} points), {} loop closures".format(facts["keyframes"], facts["keyframe_points"],
+                                                       facts["loop_closures"])),
+        ("extent", "empty" if extent is None else "{} m x {} m (x {} .. {}, y {} .. {})".format(
+            extent[0], extent[1], facts["bounds_m"][0], facts["bounds_m"][2], facts["bounds_m"][1],
+            facts["bounds_m"][3])),
+        ("path", "{} m of the laser's path".format(facts["path_m"])),
+        ("scans", "{} used of {} received (skipped: {})".format(stats.get("scans_used", "?"),
+                                                               stats.get("scans_received", "?"), skipped)),
+        ("points", "{:,}".format(stats["points"]) if isinstance(stats.get("points"), int) else "?"),
+    ]
+    slam = stats.get("slam")
+    if isinstance(slam, dict):
+        lines.append(("SLAM", ", ".join("{} {}".format(k.replace("_", " "), v) for k, v in sorted(slam.items()))))
+    width = max(len(k) for k, _ in lines)
+    return "\n".join("  {:<{w}}  {}".format(k, v, w=width) for k, v in lines)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="evaluate_map", description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -140,9 +210,14 @@ def main(argv=None) -> int:
             values = report.held_out.as_dict()
             rows, title = HELD_OUT_ROWS, "{} (preset {}): map from the even scans, scored on the odd ones".format(
                 args.log, config.preset)
+        elif args.map and not args.world:
+            facts = map_facts(args.map)
+            print(json.dumps(json_safe(facts), indent=2) if args.json else
+                  "{}: no --world to score it against; what it holds:\n{}".format(args.map, facts_report(facts)))
+            return 0
         else:
-            if not args.map or not args.world:
-                p.error("give a map and --world, --log, or --trajectory TRUTH EST")
+            if not args.map:
+                p.error("give a map (its facts; with --world its scores), --log, or --trajectory TRUTH EST")
             values = evaluate_against_world(args.map, args.world, args.height)
             rows, title = TRUTH_ROWS, "{} against world {}".format(args.map, args.world)
     except (ConfigError, MapFileError, WorldError, LogFormatError, TrajectoryError) as error:

@@ -101,6 +101,42 @@ def findings(rows: List[Dict[str, object]]) -> List[str]:
     return out
 
 
+class Eta:
+    """Elapsed time and an estimate of what is left, from jobs of known relative cost
+    (``weights``: a world's route length, a log's size) done so far."""
+
+    def __init__(self, weights):
+        self.weights = [float(w) if w and w > 0 else 1.0 for w in weights]
+        self.total = sum(self.weights)
+        self.done = 0.0
+        self.started = time.perf_counter()
+
+    def step(self, index: int) -> str:
+        """Job ``index`` finished: "12 s elapsed, about 40 s left (eta 16:42)"."""
+        self.done += self.weights[index]
+        elapsed = time.perf_counter() - self.started
+        left = elapsed * (self.total - self.done) / self.done if self.done else float("nan")
+        if self.done >= self.total:
+            return "{} elapsed, done".format(_duration(elapsed))
+        return "{} elapsed, about {} left (eta {})".format(_duration(elapsed), _duration(left),
+                                                          time.strftime("%H:%M", time.localtime(time.time() + left)))
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return "{} min {:02d} s".format(seconds // 60, seconds % 60) if seconds >= 60 else "{} s".format(seconds)
+
+
+def _route_weight(world: str) -> float:
+    """The length of a world's route (m): what an experiment on it costs, relatively."""
+    try:
+        from ..route import load_route, route_length
+
+        return route_length(load_route(world)[1])
+    except Exception:  # noqa: BLE001 - only an estimate
+        return 1.0
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="run_experiments", description=__doc__.split("\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -132,12 +168,13 @@ def main(argv=None) -> int:
     jobs = [(w, preset, args.seed, odometry, not args.no_write) for w in args.worlds for preset, odometry in runs]
     rows = []
     print("running {} experiments ({} at a time)...".format(len(jobs), args.jobs), file=sys.stderr)
+    eta = Eta([_route_weight(job[0]) for job in jobs])
     with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
         for done, row in enumerate(pool.imap(_run, jobs), 1):
             rows.append(row)
-            print("  [{}/{}] {:<14} {:<21} {:<9} {:>5.0f} s of driving in {:>5.1f} s ({:.0f}x real time)".format(
+            print("  [{}/{}] {:<14} {:<21} {:<9} {:>5.0f} s of driving in {:>5.1f} s ({:.0f}x real time); {}".format(
                 done, len(jobs), row["world"], row["preset"], row["odometry"], row["route_time"], row["wall_time"],
-                row["real_time_factor"]), file=sys.stderr)
+                row["real_time_factor"], eta.step(done - 1)), file=sys.stderr, flush=True)
     table = markdown_table(rows)
     notes = findings(rows)
     print(table)
@@ -161,12 +198,13 @@ def run_logs(args, started: float) -> int:
             return 2
     jobs = [(path, level, preset) for path in args.logs for level in LOG_LEVELS for preset in LOG_PRESETS]
     rows = []
+    eta = Eta([os.path.getsize(path) for path, _, _ in jobs])
     for done, (path, level, preset) in enumerate(jobs, 1):
         row = run_log(path, level, preset)
         rows.append(row)
-        print("  [{}/{}] {:<16} {:<9} {:<12} ATE {:.3f} m, relation {:.3f} m / {:.2f} deg, {:.0f} scans/s".format(
+        print("  [{}/{}] {:<16} {:<9} {:<12} ATE {:.3f} m, relation {:.3f} m / {:.2f} deg, {:.0f} scans/s; {}".format(
             done, len(jobs), row["log"], level, preset, row["ate"], row["relation_m"], row["relation_deg"],
-            row["scans_per_second"]), file=sys.stderr)
+            row["scans_per_second"], eta.step(done - 1)), file=sys.stderr, flush=True)
     table = log_table(rows)
     print(table)
     print("total {:.0f} s".format(time.perf_counter() - started), file=sys.stderr)
