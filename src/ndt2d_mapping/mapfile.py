@@ -459,7 +459,7 @@ def load_map(path: str, expect: Optional[Settings] = None) -> LoadedMap:
     if not isinstance(frame_id, str) or not 0 < len(frame_id) <= MAX_FRAME_ID_LENGTH:
         raise MapFileError("{}: 'frame_id' must be a frame name, got {}".format(path, shorten(frame_id, 60)))
     try:
-        config = settings_from_dict(doc.get("config") or {})
+        config = settings_from_dict(doc.get("config") or {}, ignore_unknown=True)
     except (ConfigError, TypeError) as exc:
         raise MapFileError("{}: bad 'config': {}".format(path, shorten(str(exc), 300))) from None
     cell_size = doc.get("cell_size")
