@@ -249,3 +249,14 @@ def test_a_rebuild_of_many_keyframes_traces_a_bounded_number_of_rays():
     more = np.vstack([poses, [[0.5, 0.5, 1.0]]])
     free_space.update(more, points + [room_scan(0.5, 0.5, 1.0)[1]])     # a new keyframe: traced in full
     assert free_space.rebuilds == 0 and free_space.rays <= 5 * 720
+
+
+def test_a_raster_of_the_layers_resolution_is_a_shifted_slice_of_it():
+    free_space = FreeSpace(RES)
+    _, local = room_scan(0.3, -0.2, 0.1)
+    free_space.add((0.3, -0.2, 0.1), local)
+    for origin in ((-2.613, -2.377), (-2.6, -2.35), (-1.0, -0.5)):
+        sliced = free_space.sample(origin, 90, 110)                      # the slice
+        gathered = free_space.sample(origin, 90, 110, RES * (1 - 1e-7))  # each pixel's centre looked up
+        for a, b in zip(sliced, gathered):
+            assert np.array_equal(a, b) and a.any()

@@ -20,7 +20,7 @@ ROUTE_FINISHED = re.compile(r"route .* finished at t=([0-9.]+) s")
 ROOT = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
 INTERESTING = re.compile(r"driving route|simulating world|data_handle: (mapping|localization)|loop closed|"
                          r"record_trajectory|trajectory of|route .* finished|map saved|"
-                         r"\[data_handle\]|\[simulator\]|cmd_timeout|ERROR|FATAL|Traceback|error", re.IGNORECASE)
+                         r"\[data_handle\]|\[simulator\]|cmd_timeout|cannot keep up|ERROR|FATAL|Traceback|error", re.IGNORECASE)
 
 
 def _import_pybullet_quietly() -> None:

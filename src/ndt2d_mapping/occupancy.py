@@ -312,7 +312,16 @@ class FreeSpace:
                 return free, hit
             i0, j0 = self._origin
             r = self.resolution
-            if resolution >= r:     # every layer pixel into the raster pixel its centre lies in
+            if abs(resolution - r) <= 1e-9 * r:      # the same pixels, shifted: a slice
+                shift_c = int(math.floor(i0 + 0.5 - origin[0] / r))     # raster column of layer column 0
+                shift_r = int(math.floor(j0 + 0.5 - origin[1] / r))
+                rows, cols = self._free.shape
+                c0, c1 = max(0, shift_c), min(width, shift_c + cols)
+                r0, r1 = max(0, shift_r), min(height, shift_r + rows)
+                if c1 > c0 and r1 > r0:
+                    free[r0:r1, c0:c1] = self._free[r0 - shift_r:r1 - shift_r, c0 - shift_c:c1 - shift_c]
+                    hit[r0:r1, c0:c1] = self._hit[r0 - shift_r:r1 - shift_r, c0 - shift_c:c1 - shift_c]
+            elif resolution > r:    # every layer pixel into the raster pixel its centre lies in
                 cols = np.floor(((i0 + np.arange(self._free.shape[1]) + 0.5) * r - origin[0]) / resolution)
                 rows = np.floor(((j0 + np.arange(self._free.shape[0]) + 0.5) * r - origin[1]) / resolution)
                 cols, rows = cols.astype(np.int64), rows.astype(np.int64)

@@ -402,6 +402,7 @@ class Robot:
             last = self.session.backend.counters.last_processing_time
             generation = self.generation
             extra = self.session.backend.statistics()      # (the same session as stats)
+            free_space = self.session.free_space
         cpu, wall = time.process_time() - self._cpu_started[0], time.monotonic() - self._cpu_started[1]
         values = {
             "mode": self.config.node.mode, "preset": self.config.preset,
@@ -420,6 +421,8 @@ class Robot:
         }
         for reason, count in stats["scans_skipped"].items():
             values["scans_skipped/" + reason] = count
+        for key, value in free_space.statistics().items():     # /map's free space (its own lock)
+            values["free_space/" + key] = value
         values.update(("initial_poses/" + k, v) for k, v in self.initial_poses.counters().items())
         slam = extra.get("slam")
         if slam:
