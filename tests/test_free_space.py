@@ -165,6 +165,7 @@ def test_a_pixel_budget_clips_rays_instead_of_growing():
     free_space = FreeSpace(RES, max_pixels=100 * 100, margin=0.0)
     _, local = room_scan(0.0, 0.0, 0.0)
     free_space.add((0.0, 0.0, 0.0), local * 3.0)     # 12 m x 12 m of rays: 240 x 240 pixels
+    free_space.sample((0.0, 0.0), 1, 1)              # (the scans added are traced when the layer is read)
     stats = free_space.statistics()
     assert stats["pixels"] <= 100 * 100 and stats["clipped_rays"] > 0 and stats["free_pixels"] > 0
 
@@ -210,7 +211,7 @@ def test_known_poses_session_exports_free_space(tmp_path):
     poses = [(-0.8 + 0.05 * k, 0.1, 0.02 * k) for k in range(40)]
     drive_scans(session, poses)
     stats = session.free_space.statistics()
-    assert 2 <= stats["rays"] // 720 <= 8            # at the keyframes' spacing (0.5 m, 0.35 rad), not every scan
+    assert 2 <= (stats["rays"] + stats["pending_rays"]) // 720 <= 8            # at the keyframes' spacing (0.5 m, 0.35 rad), not every scan
     grid, note = session.occupancy(0.05)
     assert note is None
     rows, cols = np.indices(grid.data.shape)

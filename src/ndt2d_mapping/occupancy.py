@@ -230,6 +230,8 @@ class FreeSpace:
         self._free = np.zeros((0, 0), dtype=bool)    # (rows j, columns i)
         self._hit = np.zeros((0, 0), dtype=bool)
         self._poses = np.zeros((0, 3))               # the keyframe poses traced (update)
+        self._pending: list = []                     # scans added, traced in batches (add)
+        self._pending_rays = 0
         self.rebuilds = 0
         self.rays = 0                                # rays traced since the last rebuild
         self.clipped = 0                             # rays that left the layer's pixel budget
@@ -281,21 +283,24 @@ class FreeSpace:
 
     def add(self, pose: Sequence[float], points: np.ndarray) -> None:
         """One scan's rays: ``pose`` (3,) the laser in the map frame, ``points`` (N, 2) in
-        the laser frame.  For poses that never change (known poses)."""
-        from . import se2
-
-        local = np.asarray(points, dtype=float).reshape(-1, 2)
+        the laser frame.  For poses that never change (known poses).  Traced in batches
+        (of about KEYFRAME_BATCH rays, or when the layer is read): cheaper per ray, and the
+        caller (the mapper's thread) mostly just hands them over."""
+        local = np.array(points, dtype=float).reshape(-1, 2)
         if not len(local):
             return
-        pose = np.asarray(pose, dtype=float)
         with self._lock:
-            self._trace(np.repeat(pose[None, :2], len(local), axis=0), se2.transform_points(pose, local))
+            self._pending.append((np.array(pose, dtype=float).reshape(3), local))
+            self._pending_rays += len(local)
+            if self._pending_rays >= KEYFRAME_BATCH:
+                self._flush()
 
     def clear(self) -> None:
         """Forget every ray (a new map)."""
         with self._lock:
             self._clear()
             self._poses = np.zeros((0, 3))
+            self._pending, self._pending_rays = [], 0
 
     # ------------------------------------------------------------------ out
     def sample(self, origin: Tuple[float, float], width: int, height: int,
@@ -308,6 +313,7 @@ class FreeSpace:
         free = np.zeros((height, width), dtype=bool)
         hit = np.zeros((height, width), dtype=bool)
         with self._lock:
+            self._flush()
             if not self._free.size or not width or not height:
                 return free, hit
             i0, j0 = self._origin
@@ -352,10 +358,22 @@ class FreeSpace:
         with self._lock:
             return {"pixels": int(self._free.size), "free_pixels": int(self._free.sum()),
                     "hit_pixels": int(self._hit.sum()), "keyframes": len(self._poses), "rays": self.rays,
+                    "pending_rays": self._pending_rays,
                     "rebuilds": self.rebuilds, "clipped_rays": self.clipped,
                     "last_update_ms": round(1000.0 * self.last_update_seconds, 1), "bytes": self.nbytes}
 
     # ------------------------------------------------------------------ inside (the lock held)
+    def _flush(self) -> None:
+        """Trace the scans :meth:`add` handed over."""
+        from . import se2
+
+        if not self._pending:
+            return
+        pending, self._pending, self._pending_rays = self._pending, [], 0
+        origins = np.vstack([np.repeat(pose[None, :2], len(local), axis=0) for pose, local in pending])
+        ends = np.vstack([se2.transform_points(pose, local) for pose, local in pending])
+        self._trace(origins, ends)
+
     def _clear(self) -> None:
         self._free[...] = False
         self._hit[...] = False
