@@ -54,7 +54,7 @@
     <param name="working_directory" value="$(arg working_directory)"/>
     <param name="output" value="$(arg truth_file)"/>
   </node>
-  <node if="$(eval record_bag != '')" pkg="rosbag" type="record" name="record_bag"
+  <node if="$(eval record_bag != '')" pkg="rosbag" type="record" name="record_bag" clear_params="true"
         args="-O $(arg record_bag) /scan /odom /tf /tf_static /ground_truth/odom"/>
   <node pkg="ndt2d_mapping" type="drive_route" name="drive_route" output="screen" required="true"
         clear_params="true">

@@ -52,5 +52,6 @@
     <param name="trajectory_file" value="$(arg trajectory_file)"/>
     <param name="scan_topic" value="$(arg scan_topic)"/>
   </node>
-  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" args="-d $(find ndt2d_mapping)/config/ndt2d_mapping.rviz"/>
+  <node if="$(arg rviz)" pkg="rviz" type="rviz" name="rviz" clear_params="true"
+        args="-d $(find ndt2d_mapping)/config/ndt2d_mapping.rviz"/>
 </launch>

@@ -56,7 +56,7 @@
     <param name="seed" value="$(arg seed)"/>
   </node>
 
-  <node pkg="robot_state_publisher" type="robot_state_publisher" name="robot_state_publisher">
+  <node pkg="robot_state_publisher" type="robot_state_publisher" name="robot_state_publisher" clear_params="true">
     <param name="publish_frequency" value="20.0"/>
   </node>
 </launch>
