@@ -1,5 +1,6 @@
 """The one home of the laser pose per ray: from transforms and from odometry."""
 import math
+import time
 
 import numpy as np
 
@@ -168,3 +169,55 @@ def test_a_window_too_short_for_a_fit_is_refused():
 
     with pytest.raises(ConfigError, match="0.2 to 2 s"):
         load_preset("default", {"deskew_window": 0.1})
+
+
+# ---------------------------------------------------------------------- live odometry
+def live_tracker(wait=1.0):
+    from ndt2d_mapping.nodes.data_handle_node import OdometryTracker
+
+    tracker = OdometryTracker(max_jump=0.5, wait=wait)
+    for t in np.arange(4.9, 5.05, 0.02):          # standing still up to 5.04 s
+        tracker.add(float(t), (0.0, 0.0, 0.0), (0.0, 0.0))
+    return tracker
+
+
+def test_a_recorded_history_is_complete_and_never_waits():
+    history = PoseHistory()
+    assert not history.wait_until(1.0)
+    history.append(2.0, (0.0, 0.0, 0.0))
+    assert history.wait_until(2.0) and history.wait_until(1.0) and not history.wait_until(2.01)
+
+
+def test_gating_and_the_latest_odometry_wait_for_the_scans_own_odometry():
+    """The scan's last ray is at 5.099 s, the odometry received so far ends at 5.04 s:
+    its own odometry, which shows the robot starting to turn, comes 0.1 s after it (on
+    another connection, as from rosbag play): the gate and the latest odometry see it,
+    as build_map does from the bag."""
+    import threading
+
+    tracker = live_tracker()
+    source = laser_poses.LookupSource(lambda *a: (0.0, 0.0, 0.0, 0.0), "odom", "base_footprint", tracker)
+    source._mountings["laser"] = (0.0, 0.0, 0.0)
+
+    def later():
+        time.sleep(0.1)
+        tracker.add(5.06, (0.0, 0.0, 0.01), (0.0, 0.5))
+        tracker.add(5.10, (0.0, 0.0, 0.03), (0.0, 0.5))
+
+    scan = sweep()
+    threading.Thread(target=later).start()
+    assert source.motion(scan.stamp, laser_poses.last_ray_time(scan)) == (0.0, 0.5)
+    pose, _ = source.laser_poses(scan, True, 0.0)
+    np.testing.assert_allclose(pose, (0.0, 0.0, 0.01))      # the newest at or before the last ray
+
+
+def test_quiet_odometry_is_waited_for_once():
+    tracker = live_tracker(wait=0.2)
+    started = time.monotonic()
+    assert not tracker.wait_until(6.0)
+    assert time.monotonic() - started >= 0.19
+    started = time.monotonic()
+    assert not tracker.wait_until(6.1) and time.monotonic() - started < 0.05      # quiet: no second wait
+    tracker.add(5.5, (0.0, 0.0, 0.0), (0.0, 0.0))                                   # it speaks again
+    started = time.monotonic()
+    assert not tracker.wait_until(6.2) and time.monotonic() - started >= 0.19

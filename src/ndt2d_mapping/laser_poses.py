@@ -199,7 +199,12 @@ class LookupSource(PoseSource):
     ``odometry`` (a PoseHistory of the base frame, e.g. from /odom) ⊕ the laser's
     mounting in ``base_frame`` (looked up once; a failed lookup is retried after
     ``retry`` s of wall time, so that a missing frame does not cost every scan tf's
-    wait).  Motion for gating from ``odometry``'s twists."""
+    wait).  Motion for gating from ``odometry``'s twists.
+
+    Both read ``odometry`` only once it reaches the scan's last ray
+    (``odometry.wait_until``: at once for a recording, a bounded wait for the node's live
+    /odom, which may arrive after the scan): what a scan is judged by is then the same
+    whether the messages come from a bag read offline or from ``rosbag play``."""
 
     def __init__(self, lookup: Lookup, fixed_frame: str, base_frame: str, odometry: Optional[PoseHistory] = None,
                  retry: float = 5.0, clock: Callable[[], float] = time.monotonic):
@@ -235,6 +240,8 @@ class LookupSource(PoseSource):
 
     def laser_poses(self, scan, latest, window):
         if latest:
+            if self.odometry is not None:
+                self.odometry.wait_until(last_ray_time(scan))
             if self.odometry is None or not len(self.odometry):
                 raise PoseOutOfRange("no odometry received yet")
             base = self.odometry.at_or_before(last_ray_time(scan))
@@ -244,6 +251,7 @@ class LookupSource(PoseSource):
     def motion(self, first, last):
         if self.odometry is None:
             return math.inf, math.inf
+        self.odometry.wait_until(last)
         return self.odometry.max_speeds(first, last)
 
 

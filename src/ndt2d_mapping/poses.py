@@ -78,6 +78,12 @@ class PoseHistory:
         pose[2] = math.remainder(pose[2], 2 * math.pi)
         return float(self._t[self._n - 1]), pose, self._twist[self._n - 1].copy()
 
+    def wait_until(self, t: float) -> bool:
+        """Whether a sample at or after ``t`` is here.  A recording's history is complete,
+        so nothing is waited for; the node's live odometry (``OdometryTracker``) waits for
+        the sample to arrive, so that both answer alike."""
+        return bool(self._n) and self._t[self._n - 1] >= t
+
     def at_or_before(self, t: float) -> np.ndarray:
         """The pose (3,) of the newest sample at or before ``t`` (the latest odometry at
         that time), yaw wrapped; raises :class:`PoseOutOfRange` if none is that old."""

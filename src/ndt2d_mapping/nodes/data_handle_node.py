@@ -62,13 +62,18 @@ TF_CACHE_TIME = 30.0        # s of transforms the tf buffer keeps
 
 class OdometryTracker:
     """The latest odometry and a short history (gating, the thesis's "latest odometry"),
-    odometry jumps counted.  Thread-safe: the /odom callback adds, the worker reads."""
+    odometry jumps counted.  Thread-safe: the /odom callback adds, the worker reads.
+    ``wait`` (s of wall time): how long :meth:`wait_until` waits for a sample."""
 
-    def __init__(self, max_jump: float):
+    def __init__(self, max_jump: float, wait: float = 0.0):
         self.history = PoseHistory(max_age=10.0)
         self.max_jump = max_jump
+        self.wait = wait
         self.jumps = 0
         self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
+        self._samples = 0             # added so far
+        self._quiet = False           # a whole wait passed without a sample
         self._last = None
 
     def add(self, stamp: float, pose, twist):
@@ -84,7 +89,25 @@ class OdometryTracker:
                     jumped = (jump, turn, stamp - last_t)
             self._last = (stamp, tuple(pose))
             self.history.append(stamp, pose, twist)
+            self._samples += 1
+            self._quiet = False
+            self._arrived.notify_all()
         return jumped
+
+    def wait_until(self, t: float) -> bool:
+        """Wait (at most ``wait`` s) for a sample at or after ``t``; whether one is here.
+        /odom and the scan come on connections of their own, and a scan's own odometry
+        may arrive after it: gating and the latest odometry then see what a recording
+        holds.  Odometry that stayed quiet for a whole wait is not waited for again
+        until its next sample (a robot without /odom pays one wait, not one a scan)."""
+        with self._arrived:
+            if self._quiet or self.wait <= 0:
+                return self.history.wait_until(t)
+            before = self._samples
+            covered = self._arrived.wait_for(lambda: self.history.wait_until(t), self.wait)
+            if not covered and self._samples == before:
+                self._quiet = True
+            return covered
 
     def __len__(self) -> int:
         with self._lock:
@@ -184,7 +207,7 @@ class Robot:
         self.lock = lock              # the session's back end: the worker writes (session.process), the outputs read
         self.tf_buffer = tf2_ros.Buffer(cache_time=rospy.Duration(TF_CACHE_TIME))
         self.tf_listener = CheckedTransformListener(self.tf_buffer)
-        self.tracker = OdometryTracker(config.frontend.max_odom_jump)
+        self.tracker = OdometryTracker(config.frontend.max_odom_jump, node.transform_timeout)
         pose_frame = node.odom_frame if node.publish_map_to_odom else node.map_frame
         self.source = LookupSource(self._lookup, pose_frame, node.base_frame, self.tracker)
         self.map_to_odom = tuple(float(v) for v in session.backend.map_to_odom)   # replaced as one tuple
