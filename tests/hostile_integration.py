@@ -133,8 +133,7 @@ def start_data_handle(name, *args):
     os.makedirs(folder, exist_ok=True)
     out, err = os.path.join(folder, name + ".out"), os.path.join(folder, name + ".err")
     with open(out, "ab") as stdout, open(err, "ab") as stderr:
-        process = subprocess.Popen([sys.executable, DATA_HANDLE, "__name:=" + name, "_show_window:=false",
-                                    "scan:=/laser"] + list(args),
+        process = subprocess.Popen([sys.executable, DATA_HANDLE, "__name:=" + name, "_show_window:=false"] + list(args),
                                    stdout=stdout, stderr=stderr)
     return process, out, err
 
