@@ -179,8 +179,10 @@ def test_evaluate_map_errors(runs, tmp_path, capsys):
     r.session.save(str(path), png=False, occupancy=False)
     code, _, err = run([path, "--world", "no_such_world"], capsys)
     assert code == 2 and "no_such_world" in err
-    with pytest.raises(SystemExit) as caught:                       # a map without --world
-        evaluate_map.main([str(path)])
+    code, out, _ = run([path], capsys)                              # a map without --world: its own facts
+    assert code == 0 and "no --world" in out and "cells" in out
+    with pytest.raises(SystemExit) as caught:                       # nothing to evaluate
+        evaluate_map.main([])
     assert caught.value.code == 2
     capsys.readouterr()
 
