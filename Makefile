@@ -2,7 +2,7 @@
 SHELL := /bin/bash
 ENV := source .build/env.sh &&
 
-.PHONY: setup test test38 unit rostest demo benchmark experiments robustness clean help
+.PHONY: setup test test38 unit rostest demo benchmark soak experiments robustness clean help
 
 help:
 	@echo "make setup       install ROS 1 (if none), the venv and the catkin workspace"
@@ -11,6 +11,8 @@ help:
 	@echo "                 that need no ROS (when setup found a Python 3.8); ends with a summary of both"
 	@echo "make test38      only that Python 3.8 run (docs/noetic.md)"
 	@echo "make benchmark   print the speed and memory figures quoted in the README"
+	@echo "make soak        memory over a long run: the demo in real time for SOAK_MINUTES (30), data_handle's"
+	@echo "                 RSS against its map's own data, sampled every minute (SOAK_ARGS=--soak-interval 10)"
 	@echo "make experiments regenerate docs/experiments.md (the thesis's experiments, scored)"
 	@echo "make robustness  SLAM on ../shared/datasets x 10 seeds x odometry models (hours; ROB_ARGS=--quick)"
 
@@ -59,6 +61,10 @@ demo: setup
 
 benchmark: setup
 	@$(ENV) python scripts/benchmark $(BENCH_ARGS)
+
+SOAK_MINUTES ?= 30
+soak: setup
+	@$(ENV) python scripts/benchmark --soak $(SOAK_MINUTES) $(SOAK_ARGS)
 
 experiments: setup
 	@$(ENV) python scripts/run_experiments $(EXP_ARGS)

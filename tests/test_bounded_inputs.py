@@ -395,6 +395,7 @@ def test_a_smaller_map_of_another_session_is_saved_beside_it(tmp_path):
 
 def test_fallback_paths_are_unique_per_session(tmp_path, monkeypatch):
     """F6: two sessions' fallbacks no longer replace each other."""
+    pytest.importorskip("rospy", reason="the node's fallback folders need ROS")
     from ndt2d_mapping import mapfile
     from ndt2d_mapping.nodes import data_handle_node as node
 

@@ -4,6 +4,8 @@
     benchmark --only sim map  # some sections: sim, sim_node, map, match, draw, memory, node, realtime,
                               # build, experiment
     benchmark --json out.json
+    benchmark --soak 30       # memory over a long run: the demo in real time, RSS vs the map's data
+    benchmark --soak 3 --soak-interval 10      # a short one, to check it
 
 Each figure is printed with what it measures; ratios come from one run.
 """
@@ -502,6 +504,285 @@ def bench_experiment() -> None:
 
 
 
+# ------------------------------------------------------------------ soak: memory over a long run
+DRIVE_ROUTE = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.realpath(
+    __file__))))), "scripts", "drive_route")
+SOAK_LAUNCH = """<launch>
+  <include file="$(find ndt2d_mapping)/launch/sim.launch">
+    <arg name="world" value="{world}"/>
+    <arg name="real_time_factor" value="{rate}"/>
+  </include>
+  <include file="$(find ndt2d_mapping)/launch/mapping.launch">
+    <arg name="show_window" value="false"/>
+    <arg name="save_path" value="{save_path}"/>
+    <arg name="output" value="log"/>
+  </include>
+</launch>
+"""
+
+
+# With --soak-tracemalloc (or --soak-malloc-trim): put on the nodes' PYTHONPATH, so that
+# data_handle (only it) traces its allocations and, every interval, writes the sites that
+# grew since the first snapshot (taken a minute in, after start-up) to
+# tracemalloc-<pid>.txt (or gives the memory glibc keeps for reuse back every interval);
+# the node's code is not touched.
+SOAK_SITECUSTOMIZE = """
+import os, sys
+if sys.argv and sys.argv[0].endswith("data_handle") and (os.environ.get("NDT2D_TRACEMALLOC_DIR") or
+                                                         os.environ.get("NDT2D_MALLOC_TRIM")):
+    import threading, time
+
+    def _trim(interval=float(os.environ.get("NDT2D_SOAK_S", "60"))):
+        import ctypes
+        libc = ctypes.CDLL("libc.so.6")
+        while True:
+            time.sleep(interval)
+            libc.malloc_trim(0)
+
+    def _trace(folder=os.environ.get("NDT2D_TRACEMALLOC_DIR"), interval=float(os.environ.get("NDT2D_SOAK_S", "60"))):
+        import gc, tracemalloc
+        tracemalloc.start(8)
+        ignore = [tracemalloc.Filter(False, tracemalloc.__file__), tracemalloc.Filter(False, __file__),
+                  tracemalloc.Filter(False, "<frozen importlib._bootstrap>"), tracemalloc.Filter(False, "*linecache.py")]
+        time.sleep(60.0)
+        gc.collect()
+        first = tracemalloc.take_snapshot().filter_traces(ignore)
+        while True:
+            time.sleep(interval)
+            gc.collect()
+            grown = tracemalloc.take_snapshot().filter_traces(ignore).compare_to(first, "traceback")
+            lines = ["traced now {{:.2f}} MB".format(tracemalloc.get_traced_memory()[0] / 1e6)]
+            for stat in grown[:12]:
+                lines.append("{{:+9.1f}} KB {{:+7d}} blocks".format(stat.size_diff / 1e3, stat.count_diff))
+                lines.extend("    " + line for line in stat.traceback.format()[-4:])
+            path = os.path.join(folder, "tracemalloc-{{}}.txt".format(os.getpid()))
+            with open(path + ".tmp", "w") as stream:
+                stream.write("\\n".join(lines) + "\\n")
+            os.replace(path + ".tmp", path)
+
+    if os.environ.get("NDT2D_MALLOC_TRIM"):
+        threading.Thread(target=_trim, name="malloc_trim", daemon=True).start()
+    if os.environ.get("NDT2D_TRACEMALLOC_DIR"):
+        threading.Thread(target=_trace, name="tracemalloc", daemon=True).start()
+"""
+
+
+def rss_bytes(pid: int) -> int:
+    """Resident memory of process ``pid`` (VmRSS of /proc/PID/status), bytes."""
+    with open("/proc/{}/status".format(pid)) as stream:
+        for line in stream:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+def growth_per_minute(minutes, values) -> float:
+    """Least-squares slope of ``values`` over ``minutes`` (per minute; nan with < 2 samples)."""
+    if len(minutes) < 2:
+        return math.nan
+    return float(np.polyfit(np.asarray(minutes, dtype=float), np.asarray(values, dtype=float), 1)[0])
+
+
+def soak_summary(samples: List[Dict[str, float]]) -> Dict[str, float]:
+    """Growth rates (MB/min) of the mapper's RSS and of its map's own data (keyframe points
+    and cells), fitted after the first sample (start-up: imports, the first map)."""
+    use = samples[1:] if len(samples) > 2 else samples
+    minutes = [s["minute"] for s in use]
+    rss = growth_per_minute(minutes, [s["rss"] / 1e6 for s in use])
+    data = growth_per_minute(minutes, [(s["keyframe_bytes"] + s["map_bytes"]) / 1e6 for s in use])
+    scans = growth_per_minute(minutes, [s["scans_received"] for s in use])
+    keyframes = growth_per_minute(minutes, [s["keyframes"] for s in use])
+    return {"rss_mb_per_min": rss, "map_data_mb_per_min": data, "other_mb_per_min": rss - data,
+            "scans_per_min": scans, "keyframes_per_min": keyframes,
+            "other_kb_per_scan": 1000.0 * (rss - data) / scans if scans > 0 else math.nan,
+            "other_kb_per_keyframe": 1000.0 * (rss - data) / keyframes if keyframes > 0 else math.nan}
+
+
+def bench_soak(minutes: float = 30.0, interval: float = 60.0, world: str = "willow_garage",
+               trace: bool = False, trim: bool = False) -> None:
+    """The demo in real time for ``minutes`` (the route driven again and again): the
+    data_handle node's RSS (/proc/PID/status) and its map's own data (keyframe points and
+    cells, from /diagnostics) every ``interval`` s, and both growth rates; with ``trace``
+    also what grew in the node's Python heap (tracemalloc, SOAK_SITECUSTOMIZE).  Needs no
+    data outside the repository."""
+    import glob
+    import tempfile
+
+    print("soak: data_handle (SLAM, the default preset) with the simulator at real time on {}, the route driven "
+          "again and again for {:g} min; RSS and the map's data every {:g} s:".format(world, minutes, interval),
+          flush=True)
+    folder = tempfile.mkdtemp(prefix="ndt2d_soak_")
+    launch = os.path.join(folder, "soak.launch")
+    with open(launch, "w") as stream:
+        stream.write(SOAK_LAUNCH.format(world=world, rate=1, save_path=os.path.join(folder, "soak.yaml")))
+    samples: List[Dict[str, float]] = []
+    saved_env = {k: os.environ.get(k) for k in ("PYTHONPATH", "NDT2D_TRACEMALLOC_DIR", "NDT2D_SOAK_S",
+                                                "NDT2D_MALLOC_TRIM")}
+    if trace or trim:
+        with open(os.path.join(folder, "sitecustomize.py"), "w") as stream:
+            stream.write(SOAK_SITECUSTOMIZE.format())
+        os.environ["PYTHONPATH"] = folder + os.pathsep + os.environ.get("PYTHONPATH", "")
+        os.environ["NDT2D_SOAK_S"] = str(interval)
+        if trace:
+            os.environ["NDT2D_TRACEMALLOC_DIR"] = folder
+        if trim:
+            os.environ["NDT2D_MALLOC_TRIM"] = "1"
+            print("  (data_handle gives the memory malloc keeps for reuse back every {:g} s: malloc_trim)".format(
+                interval), flush=True)
+    try:
+        _soak_run(launch, minutes, interval, world, samples)
+    finally:
+        for key, value in saved_env.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    summary = soak_summary(samples)
+    summary["laps"] = samples[-1].get("laps", 0) if samples else 0
+    RESULTS["soak"] = {"samples": samples, **summary}
+    report("soak/rss_mb_per_min", summary["rss_mb_per_min"],
+           "growth: RSS {:.2f} MB/min, the map's own data (keyframe points + cells) {:.2f} MB/min: {:.2f} MB/min "
+           "besides ({:.2f} KB per scan received, {:.1f} KB per keyframe); {:.0f} scans/min, {:.1f} keyframes/min, "
+           "{} laps of the route".format(summary["rss_mb_per_min"], summary["map_data_mb_per_min"],
+                                        summary["other_mb_per_min"], summary["other_kb_per_scan"],
+                                        summary["other_kb_per_keyframe"], summary["scans_per_min"],
+                                        summary["keyframes_per_min"], summary["laps"]))
+    for path in glob.glob(os.path.join(folder, "tracemalloc-*.txt")):
+        print("  what grew in data_handle's Python heap since its first minute (tracemalloc):")
+        print("    " + open(path).read().replace("\n", "\n    ").rstrip())
+
+
+def _soak_run(launch: str, minutes: float, interval: float, world: str, samples: List[Dict[str, float]]) -> None:
+    """Run the soak's launch file and fill ``samples`` (see :func:`bench_soak`)."""
+    with roslaunch(launch):
+        _init_node("benchmark_soak")
+        import rosgraph
+        import rosnode
+        import rospy
+        import xmlrpc.client
+
+        diagnostics = subscribe_diagnostics()
+        deadline = time.time() + 120
+        while "scans_received" not in diagnostics and time.time() < deadline:
+            time.sleep(0.5)
+        master = rosgraph.Master("/benchmark_soak")
+        uri = rosnode.get_api_uri(master, "/data_handle")
+        pid = xmlrpc.client.ServerProxy(uri).getPid("/benchmark_soak")[2]
+        driver = None
+        laps = 0
+        started = time.time()
+        next_sample = started
+        print("  {:>6} {:>9} {:>15} {:>12} {:>10} {:>8} {:>9}".format(
+            "minute", "RSS [MB]", "keyframes [MB]", "cells [MB]", "keyframes", "cells", "scans"), flush=True)
+        try:
+            while True:
+                now = time.time()
+                if driver is None or driver.poll() is not None:
+                    laps += driver is not None
+                    driver = subprocess.Popen([sys.executable, DRIVE_ROUTE, "_route:=" + world,
+                                               "_exit_when_done:=true", "__name:=soak_route"],
+                                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                if now >= next_sample:
+                    values = dict(diagnostics)
+                    sample = {"minute": (now - started) / 60.0, "rss": rss_bytes(pid), "laps": laps,
+                              "keyframe_bytes": float(values.get("slam/keyframe_bytes", 0)),
+                              "map_bytes": float(values.get("map_bytes", 0)),
+                              "keyframes": float(values.get("slam/keyframes", 0)),
+                              "cells": float(values.get("cells", 0)),
+                              "scans_received": float(values.get("scans_received", 0))}
+                    samples.append(sample)
+                    print("  {:6.1f} {:9.1f} {:15.2f} {:12.2f} {:10.0f} {:8.0f} {:9.0f}".format(
+                        sample["minute"], sample["rss"] / 1e6, sample["keyframe_bytes"] / 1e6,
+                        sample["map_bytes"] / 1e6, sample["keyframes"], sample["cells"], sample["scans_received"]),
+                        flush=True)
+                    next_sample += interval
+                if now - started >= minutes * 60.0:
+                    break
+                time.sleep(1.0)
+        finally:
+            if driver is not None and driver.poll() is None:
+                driver.terminate()
+                driver.wait(10)
+            rospy.signal_shutdown("soak done")
+
+
+def _malloc_trim() -> None:
+    """Give the memory malloc keeps for reuse back to the system (glibc), if it can."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+def bench_soak_in_process(scans: int = 3000, every: int = 1000) -> None:
+    """What grows, in process: a SLAM Session fed synthetic scans (a furnished 8 x 6 m room,
+    an ellipse driven at 0.5 m/s, 10 Hz) under tracemalloc; RSS and the traced Python
+    heap every ``every`` scans, then the allocation sites that grew most (Python objects;
+    native memory - GTSAM, malloc - shows only in RSS)."""
+    import gc
+    import tracemalloc
+
+    from ..laser_poses import FixedSource
+    from ..presets import load_preset
+    from ..scan import ScanData
+    from ..session import Session
+
+    print("soak in process: {} synthetic scans through a SLAM Session, tracemalloc on:".format(scans), flush=True)
+    walls = [(-4, -3, 4, -3), (4, -3, 4, 3), (4, 3, -4, 3), (-4, 3, -4, -3), (1.3, 0.3, 1.7, 0.3), (1.7, 0.3, 1.7, 0.7),
+             (1.7, 0.7, 1.3, 0.7), (1.3, 0.7, 1.3, 0.3), (-3.1, -2.3, -1.9, -2.3), (-1.9, -2.3, -1.9, -1.7)]
+    segments = np.array(walls, dtype=float)
+    angles = -math.pi + np.arange(720) * (2 * math.pi / 720)
+
+    def ranges_at(pose):
+        x, y, yaw = pose
+        heading = yaw + angles
+        dx, dy = np.cos(heading)[:, None], np.sin(heading)[:, None]
+        ax, ay = segments[None, :, 0], segments[None, :, 1]
+        ex, ey = segments[None, :, 2] - ax, segments[None, :, 3] - ay
+        den = dx * ey - dy * ex
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((ax - x) * ey - (ay - y) * ex) / den
+            u = ((ax - x) * dy - (ay - y) * dx) / den
+        hit = (np.abs(den) > 1e-12) & (t > 1e-9) & (u >= 0) & (u <= 1)
+        return np.where(hit, t, np.inf).min(axis=1)
+
+    session = Session(load_preset("default"), "map")
+    rng = np.random.default_rng(0)
+    tracemalloc.start(10)
+    snapshots = []
+    started = time.perf_counter()
+    for k in range(scans):
+        a = 0.025 * k
+        pose = (2.0 * math.cos(a), 1.3 * math.sin(a), a + math.pi / 2)
+        ranges = ranges_at(pose) + rng.normal(0.0, 0.01, len(angles))
+        session.process(ScanData(10.0 + 0.1 * k, ranges, -math.pi, float(angles[-1]), 2 * math.pi / 720,
+                                 range_min=0.1, range_max=30.0, frame_id="laser"), FixedSource(pose))
+        if k % 50 == 0:      # what the node's outputs read now and then
+            session.update_map()
+            session.statistics()
+            _ = session.path
+        if (k + 1) % every == 0:
+            gc.collect()
+            _malloc_trim()           # RSS then counts what is held, not what malloc kept for reuse
+            snapshots.append(tracemalloc.take_snapshot())
+            stats = session.statistics()
+            print("  {:6d} scans, {:4.0f} s: RSS {:6.1f} MB, Python heap {:6.2f} MB, {} keyframes ({:.2f} MB of "
+                  "points), cells {:.2f} MB".format(k + 1, time.perf_counter() - started, rss_bytes(os.getpid()) / 1e6,
+                                                    tracemalloc.get_traced_memory()[0] / 1e6,
+                                                    stats["slam"]["keyframes"], stats["slam"]["keyframe_bytes"] / 1e6,
+                                                    stats["map_bytes"] / 1e6), flush=True)
+    tracemalloc.stop()
+    if len(snapshots) >= 2:
+        grown = snapshots[-1].compare_to(snapshots[0], "lineno")
+        print("  grew most between the first and the last sample ({} scans):".format(every * (len(snapshots) - 1)))
+        for stat in grown[:8]:
+            frame = stat.traceback[0]
+            print("    {:+8.1f} KB ({:+d} blocks) {}:{}".format(stat.size_diff / 1e3, stat.count_diff,
+                                                              os.path.relpath(frame.filename), frame.lineno))
+
+
 def _in_child(part: str, timeout: float) -> None:
     """Run benchmark ``part`` in a process of its own (like the simulator node's: a rospy
     node belongs to one master) and print what it printed."""
@@ -518,9 +799,32 @@ def main(argv=None) -> int:
     p.add_argument("--child-sim-node", help=argparse.SUPPRESS)
     p.add_argument("--seconds", type=float, default=20.0, help=argparse.SUPPRESS)
     p.add_argument("--listen-all", action="store_true", help=argparse.SUPPRESS)
+    soak = p.add_argument_group("soak: memory over a long run (instead of the sections)")
+    soak.add_argument("--soak", type=float, nargs="?", const=30.0, metavar="MINUTES",
+                      help="run the demo in real time for MINUTES (default 30; the route again and again) and print "
+                           "data_handle's RSS and its map's data every --soak-interval, and their growth rates")
+    soak.add_argument("--soak-interval", type=float, default=60.0, metavar="SECONDS",
+                      help="seconds between samples (default: %(default)s; e.g. 10 with a short --soak to check it)")
+    soak.add_argument("--soak-world", default="willow_garage", help="the world driven (default: %(default)s)")
+    soak.add_argument("--soak-tracemalloc", action="store_true",
+                      help="also trace data_handle's Python allocations and print what grew (slows the node)")
+    soak.add_argument("--soak-malloc-trim", action="store_true",
+                      help="data_handle calls malloc_trim every --soak-interval: what RSS holds besides what malloc "
+                           "keeps for reuse")
+    soak.add_argument("--soak-in-process", type=int, metavar="SCANS",
+                      help="instead: SCANS synthetic scans through a SLAM Session under tracemalloc, and what grew")
     args = p.parse_args(argv)
     if args.child_sim_node:
         _sim_node_child(args.child_sim_node, args.seconds, args.listen_all)
+        return 0
+    if args.soak is not None or args.soak_in_process:
+        if args.soak_in_process:
+            bench_soak_in_process(args.soak_in_process, max(1, args.soak_in_process // 3))
+        else:
+            bench_soak(args.soak, args.soak_interval, args.soak_world, args.soak_tracemalloc, args.soak_malloc_trim)
+        if args.json:
+            with open(args.json, "w") as stream:
+                json.dump(RESULTS, stream, indent=2)
         return 0
     print("machine: {} cores, Python {}".format(os.cpu_count(), sys.version.split()[0]))
     if "sim" in args.only:
