@@ -9,7 +9,6 @@ import shutil
 import subprocess
 import sys
 import time
-from types import SimpleNamespace
 
 import numpy as np
 import pybullet
@@ -177,8 +176,11 @@ class FakePyBullet:
 
 
 def scan():
-    return SimpleNamespace(true_poses=np.zeros((720, 3)), ranges=np.full(720, 2.0, dtype=np.float32),
-                           angle_min=-math.pi, angle_increment=2 * math.pi / 720)
+    from ndt2d_mapping.scan import ScanData
+
+    step = 2 * math.pi / 720
+    return ScanData(stamp=1.0, ranges=np.full(720, 2.0), angle_min=-math.pi, angle_max=math.pi - step,
+                    angle_increment=step, frame_id="laser")
 
 
 def test_panels_off_keys_switch_the_camera_and_the_laser_and_refreshes_are_throttled():
@@ -201,7 +203,7 @@ def test_panels_off_keys_switch_the_camera_and_the_laser_and_refreshes_are_throt
     clock[0] = 0.6
     view.update((1.4, 2.0, 0.0))
     assert view.camera == "free" and len(fake.calls) == calls
-    view.show_scan(scan())
+    view.show_scan(scan(), np.zeros((720, 3)))
     assert [c[:2] for c in fake.calls[calls:]] == [("points", 720), ("points", 48 * 24)]
     fake.keys.append(LASER_KEY)
     clock[0] = 0.8
@@ -209,7 +211,7 @@ def test_panels_off_keys_switch_the_camera_and_the_laser_and_refreshes_are_throt
     assert not view.show_laser and [c[0] for c in fake.calls[-2:]] == ["remove", "remove"]
     calls = len(fake.calls)
     clock[0] = 1.0
-    view.show_scan(scan())
+    view.show_scan(scan(), np.zeros((720, 3)))
     assert len(fake.calls) == calls                # laser off: nothing drawn
 
 

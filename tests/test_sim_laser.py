@@ -101,9 +101,8 @@ def test_rolling_scan_casts_each_ray_from_the_pose_of_its_own_moment():
             sim.set_command(0.0, 1.0)
             out = sim.step()
             if out.scan is not None:
-                scans.append(out.scan)
-    scan = scans[-1]
-    poses = scan.true_poses
+                scans.append((out.scan, out.scan_truth))
+    scan, poses = scans[-1]
     yaw = np.unwrap(poses[:, 2])
     # Heading grows by about 1 rad/s * 0.1 s over the sweep, linearly in the ray index.
     assert yaw[-1] - yaw[0] == pytest.approx(1.0 * 0.1 * 719 / 720, rel=0.03)
@@ -140,7 +139,7 @@ def test_two_stage_casting_gives_the_ranges_of_one_pass():
             if out.scan is None:
                 continue
             scan = out.scan
-            x, y, yaw = scan.true_poses.T
+            x, y, yaw = out.scan_truth.T
             angles = yaw + scan.angle_min + scan.angle_increment * np.arange(len(scan.ranges))
             direction = np.column_stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)])
             origin = np.column_stack([x, y, np.full_like(x, laser_z)])

@@ -25,7 +25,6 @@ from .presets import Settings, load_preset
 from .metrics import GroundTruthScores, score_against_truth, visible_surface_samples
 from .poses import PoseHistory
 from .route import RouteConfig, RouteFollower, load_route
-from .scan import ScanData
 from .se2 import quaternion_tilt
 from .session import Session
 from .sim.config import SimulatorConfig
@@ -199,7 +198,7 @@ def _drive_and_map(name: str, world_obj, spawn, config: Settings, driver, stop_a
             # (and, de-skewing with smoothed motion, half the window beyond it)
             while waiting and latest is not None and latest.stamp + 1e-9 >= waiting[0].stamp + \
                     waiting[0].time_increment * (len(waiting[0].ranges) - 1) + config.frontend.deskew_window / 2:
-                session.process(scan_data(waiting.pop(0)), source)
+                session.process(waiting.pop(0), source)
             if driver.done:
                 if finish_time is None:
                     finish_time = sim.time
@@ -229,14 +228,6 @@ def trajectory_error(session: Session, truth: PoseHistory) -> Tuple[float, float
         return math.nan, math.nan
     error = se2.distance(poses[inside], truth.interpolate(stamps[inside]))
     return float(np.sqrt(np.mean(error ** 2))), float(error.max())
-
-
-def scan_data(scan) -> ScanData:
-    """The simulator's scan as the mapping's :class:`~ndt2d_mapping.scan.ScanData`."""
-    return ScanData(stamp=scan.stamp, ranges=scan.ranges.astype(float), angle_min=scan.angle_min,
-                    angle_max=scan.angle_min + scan.angle_increment * (len(scan.ranges) - 1),
-                    angle_increment=scan.angle_increment, time_increment=scan.time_increment,
-                    scan_time=scan.scan_time, range_min=scan.range_min, range_max=scan.range_max, frame_id="laser")
 
 
 def score_world(grid, config: Settings, world, true_path: np.ndarray, laser_height: float,

@@ -84,14 +84,15 @@ def transform_msg(seconds: float, frame_id: str, child_frame_id: str,
     return msg
 
 
-def laser_scan_msg(scan, frame_id: str) -> LaserScan:
-    """``ndt2d_mapping.sim.simulation.LaserScanData`` → sensor_msgs/LaserScan."""
+def laser_scan_msg(scan: ScanData, frame_id: str) -> LaserScan:
+    """:class:`ndt2d_mapping.scan.ScanData` (the simulator's) → sensor_msgs/LaserScan in
+    ``frame_id``."""
     msg = LaserScan()
     msg.header.stamp = stamp(scan.stamp)
     msg.header.frame_id = frame_id
     msg.angle_min = scan.angle_min
     msg.angle_increment = scan.angle_increment
-    msg.angle_max = scan.angle_min + scan.angle_increment * (len(scan.ranges) - 1)
+    msg.angle_max = scan.angle_max
     msg.time_increment = scan.time_increment
     msg.scan_time = scan.scan_time
     msg.range_min = scan.range_min

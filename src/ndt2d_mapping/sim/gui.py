@@ -193,15 +193,16 @@ class GuiView:
         return follow_camera(x, y, yaw, distance, pitch, FOLLOW_TARGET_HEIGHT)
 
     # ------------------------------------------------------------- laser
-    def show_scan(self, scan) -> None:
-        """Draw a finished scan's hits and rays (at most at ``refresh_rate``)."""
+    def show_scan(self, scan, true_poses: np.ndarray) -> None:
+        """Draw a finished scan's hits and rays (at most at ``refresh_rate``) from the
+        true laser pose of each ray (``true_poses``: (beams, 3))."""
         if not self.show_laser:
             return
         now = self._clock()
         if now < self._next_laser:
             return
         self._next_laser = now + self._period
-        hits, dots = laser_drawing(scan.true_poses, scan.ranges, scan.angle_min, scan.angle_increment,
+        hits, dots = laser_drawing(true_poses, scan.ranges, scan.angle_min, scan.angle_increment,
                                    self.laser_height, self.config.laser_lines)
         self._points_id = self._draw_points(self._points_id, hits, HIT_COLOUR, 4)
         self._rays_id = self._draw_points(self._rays_id, dots, RAY_COLOUR, 1.5)

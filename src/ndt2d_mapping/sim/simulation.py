@@ -19,6 +19,7 @@ from typing import Iterator, List, Optional, Tuple
 import numpy as np
 
 from ..errors import ConfigError
+from ..scan import ScanData
 from ..se2 import quaternion_to_yaw
 from .config import SimulatorConfig
 from .gui import GuiView, hide_panels
@@ -72,26 +73,6 @@ class Odometry:
 
 
 @dataclass
-class LaserScanData:
-    """One laser revolution, as sensor_msgs/LaserScan needs it.
-
-    ``stamp``: time of the first ray (s).  ``ranges``: (beams,) float32, m; +inf where a
-    ray hit nothing within range_max (REP 117).  ``true_poses``: (beams, 3) ground-truth
-    laser pose (x, y, yaw) in ``world`` when each ray was cast, for scoring and tests.
-    """
-
-    stamp: float
-    angle_min: float
-    angle_increment: float
-    time_increment: float
-    scan_time: float
-    range_min: float
-    range_max: float
-    ranges: np.ndarray
-    true_poses: np.ndarray
-
-
-@dataclass
 class GroundTruth:
     """The true state of ``base_footprint`` in the ``world`` frame, in 3D.
 
@@ -114,11 +95,18 @@ class GroundTruth:
 
 @dataclass
 class StepOutput:
-    """What became due during one physics step (all at ``time``)."""
+    """What became due during one physics step (all at ``time``).
+
+    ``scan``: a finished laser revolution, stamped at its first ray, in the laser frame
+    of the robot description; its ranges are float32 values (what a LaserScan carries),
+    +inf where a ray hit nothing within range_max (REP 117).  ``scan_truth``: (beams, 3)
+    the true laser pose (x, y, yaw) in ``world`` when each of its rays was cast, for
+    scoring and tests."""
 
     time: float
     odometry: Optional[Odometry] = None
-    scan: Optional[LaserScanData] = None
+    scan: Optional[ScanData] = None
+    scan_truth: Optional[np.ndarray] = None
     clock: bool = False
 
 
@@ -584,9 +572,9 @@ class Simulation(PyBulletClient):
         while self._next_scan_time <= self.time + 1e-9:
             self._next_scan_time += self._scan_period
 
-    def _laser_step(self, now) -> Optional["LaserScanData"]:
+    def _laser_step(self, now) -> Optional[Tuple[ScanData, np.ndarray]]:
         """Advance the laser by the physics step just taken (``now``: base_footprint
-        (position, quaternion)); a finished scan or None.
+        (position, quaternion)); a finished scan and its true laser pose per ray, or None.
 
         A non-rolling scan casts every ray at the instant it starts.  A rolling scan casts
         ray i from the pose the robot had at start + i·scan_time/beams, interpolated
@@ -690,14 +678,16 @@ class Simulation(PyBulletClient):
         fraction = np.fromiter(map(itemgetter(2), results), dtype=float, count=len(results))
         return np.where(hit, near + fraction * (far - near), np.inf)
 
-    def _finish_scan(self, time_increment: float) -> LaserScanData:
+    def _finish_scan(self, time_increment: float) -> Tuple[ScanData, np.ndarray]:
         laser = self.config.laser
         scan = self._scan
         self._scan = None
-        return LaserScanData(stamp=scan["start"], angle_min=laser.angle_min, angle_increment=self.angle_increment,
-                             time_increment=time_increment, scan_time=self._scan_period,
-                             range_min=laser.range_min, range_max=laser.range_max,
-                             ranges=scan["ranges"], true_poses=scan["poses"])
+        ranges = scan["ranges"].astype(float)          # float32 values, in the float64 every ScanData holds
+        return ScanData(stamp=scan["start"], ranges=ranges, angle_min=laser.angle_min,
+                        angle_max=laser.angle_min + self.angle_increment * (len(ranges) - 1),
+                        angle_increment=self.angle_increment, time_increment=time_increment,
+                        scan_time=self._scan_period, range_min=laser.range_min, range_max=laser.range_max,
+                        frame_id=self.geometry.laser_frame), scan["poses"]
 
     # ------------------------------------------------------------------ stepping
     def step(self) -> StepOutput:
@@ -710,11 +700,13 @@ class Simulation(PyBulletClient):
         self._step_index = step
         out = StepOutput(self.time)
         now = self._footprint_transform()
-        out.scan = self._laser_step(now)
+        finished = self._laser_step(now)
+        if finished is not None:
+            out.scan, out.scan_truth = finished
         if self.view is not None:
             self.view.update((now[0][0], now[0][1], quaternion_to_yaw(*now[1])))
             if out.scan is not None:
-                self.view.show_scan(out.scan)
+                self.view.show_scan(out.scan, out.scan_truth)
         if odom_due:
             out.odometry = self._update_odometry()
         out.clock = self._due(self._clock_period, step) or out.odometry is not None or out.scan is not None
