@@ -11,7 +11,6 @@ The bag is played at a rate the node keeps up with on this machine (from build_m
 own speed, NODE_MARGIN x slower): a node that drops scans maps fewer of them, which is
 not the difference this test looks for."""
 import json
-import math
 import os
 import shutil
 import socket
