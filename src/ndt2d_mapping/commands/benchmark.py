@@ -176,7 +176,6 @@ def collect_scans(world: str = "willow_garage", seconds: float = 120.0):
     from ..laser_poses import ray_poses
     from ..poses import PoseHistory
     from ..route import RouteFollower, load_route
-    from ..scan import ScanData
     from ..sim.config import SimulatorConfig
     from ..sim.robot_description import process_xacro
     from ..sim.simulation import Simulation
@@ -198,10 +197,7 @@ def collect_scans(world: str = "willow_garage", seconds: float = 120.0):
             if out.scan is not None:
                 pending.append(out.scan)
             while pending and history.times[-1] >= pending[0].stamp + 0.1:
-                s = pending.pop(0)
-                scan = ScanData(s.stamp, s.ranges.astype(float), s.angle_min,
-                                s.angle_min + s.angle_increment * (len(s.ranges) - 1), s.angle_increment,
-                                s.time_increment, s.scan_time, s.range_min, s.range_max)
+                scan = pending.pop(0)
                 scans.append((scan, ray_poses(scan, history)))
     return scans
 
