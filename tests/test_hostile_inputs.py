@@ -22,7 +22,7 @@ from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
 from ndt2d_mapping.errors import WriteRefused
-from ndt2d_mapping.mapfile import load_map, save_map
+from ndt2d_mapping.mapfile import load_map, save_map, session_path
 from ndt2d_mapping.presets import load_preset
 from ndt2d_mapping.nodes.conversions import yaw_to_quaternion
 from ndt2d_mapping.session import Session
@@ -150,7 +150,9 @@ def test_far_returns_keep_the_raster_and_memory_bounded(tmp_path):
     lines = []
     for i in range(20):
         ranges = 2.0 + 0.1 * np.cos(angles)
-        ranges[[10, 90, 170]] = 1990.0   # inside max_extent (2000 m)
+        # inside max_extent (2000 m), each a reading of its own (one value repeated would
+        # be a laser's no-return reading: carmen.saturation_range)
+        ranges[[10, 90, 170]] = 1990.0 - 0.003 * i - np.array([0.0, 0.001, 0.002])
         lines.append(flaser_line(ranges, (0.05 * i, 0.0, 0.0), (0.05 * i, 0.0, 0.0), 100.0 + i))
     lines.insert(0, "PARAM robot_front_laser_max 5000 h 0")
     log = write_log(tmp_path / "far.log", lines)
@@ -369,7 +371,8 @@ def test_save_path_problems_and_fallback(tmp_path, monkeypatch):
     blocker.write_text("x")
     bad = str(blocker / "maps" / "m.yaml")
     assert "cannot create the folder" in node.save_path_problem(bad)
-    assert node.fallback_save_path(bad) == str(tmp_path / "ros_home" / "ndt2d_mapping" / "m.yaml")
+    # named for this session, so that two sessions' fallbacks never replace each other
+    assert node.fallback_save_path(bad) == session_path(str(tmp_path / "ros_home" / "ndt2d_mapping" / "m.yaml"))
     assert node.save_path_problem(str(tmp_path / "ok" / "m.yaml")) is None
     assert "not an ndt2d_map map" in node.save_path_problem(str(blocker))
 

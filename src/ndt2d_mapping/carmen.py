@@ -140,12 +140,13 @@ def geometry_from_params(params: Dict[str, str], saturation: Optional[float] = N
 
 SATURATION_SAMPLE = 2000       # FLASER lines read for the saturation value
 SATURATION_RATIO = 20.0        # a saturation value repeats this much more often than the readings below it
+SATURATION_ABOVE = 0.001       # at most this fraction of the readings lies above a saturation value
 
 
 def saturation_range(ranges: np.ndarray) -> Optional[float]:
     """The reading a laser reports for "no return", if ``ranges`` (a sample of a log's
-    readings, m) show one: the smallest of the top values (within 10 % of the largest)
-    that repeats at least 5 times and ``SATURATION_RATIO`` times more often than the
+    readings, m) show one: the smallest of the top values (within 10 % of the largest,
+    with at most ``SATURATION_ABOVE`` of the readings above it) that repeats at least 5 times and ``SATURATION_RATIO`` times more often than the
     distinct readings within a metre below it (real readings, logged to the centimetre,
     spread out; a saturation value is one exact number, thousands of times).  None if
     no value stands out."""
@@ -154,7 +155,9 @@ def saturation_range(ranges: np.ndarray) -> Optional[float]:
     if not len(ranges):
         return None
     values, counts = np.unique(ranges, return_counts=True)
-    top = values >= 0.9 * values[-1]
+    # A laser reports nothing beyond its saturation value: (almost) no reading lies above it.
+    above = len(ranges) - np.cumsum(counts)
+    top = (values >= 0.9 * values[-1]) & (above <= SATURATION_ABOVE * len(ranges))
     found = None
     for index in np.flatnonzero(top & (counts >= 5)):
         below = (values >= values[index] - 1.0) & (values < values[index]) & ~(counts >= 5 * SATURATION_RATIO)
