@@ -237,3 +237,18 @@ def test_a_file_of_too_many_values_is_refused_before_parsing(tmp_path):
     with pytest.raises(UntrustedFileError, match="commas, colons and line ends, more than the limit of 1,500"):
         safe_yaml_load(str(path), max_separators=1500)
     assert len(safe_yaml_load(str(path), max_separators=2100)["x"]) == 1000
+
+
+def test_an_empty_slam_map_saves_loads_and_continues(tmp_path, route):
+    """~save_map before the first scan, or after ~reset: a SLAM map of no keyframes is
+    written, reads back, and a session continued from it maps as a new one would."""
+    truth, odometry = route
+    path = str(tmp_path / "empty.yaml")
+    Session(load_preset("default"), "map").save(path, png=False, occupancy=False)
+    loaded = load_map(path)
+    assert len(loaded.grid) == 0 and len(loaded.slam_state["poses"]) == 0 and loaded.slam_state["edges"].shape == (0, 11)
+    session = Session.open(load_preset("default"), path, frame_id="map")
+    for scan, odom in zip(scans_of(furnished_room(), truth[:30]), odometry[:30]):
+        assert session.process(scan, FixedSource(odom)).reason is None
+    stamps, poses = session.backend.trajectory()
+    assert len(poses) == 30 and se2.distance(poses, truth[:30]).max() < 0.05

@@ -257,14 +257,16 @@ def _slam_tables(state: Dict[str, Any], rows_written: Dict[str, int], extent: fl
     travel = np.minimum(np.asarray(state["travel"], dtype=float), MAX_TRAVEL)
     counts = np.asarray(state["point_counts"], dtype=np.int64)
     frames = np.column_stack([state["stamps"], poses, known.astype(float), odom, travel, counts])
-    text = "keyframe_columns: {}\nkeyframes:\n".format(_flow(KEYFRAME_COLUMNS))
+    # An empty list is written as [] (a bare "key:" reads back as null): a SLAM map before
+    # its first keyframe, or after a reset, saves and loads like any other.
+    text = "keyframe_columns: {}\nkeyframes:{}\n".format(_flow(KEYFRAME_COLUMNS), "" if len(frames) else " []")
     lines = []
     for row in frames:
         lines.append("- [" + ", ".join([_number(v) for v in row[:9]] + [str(int(row[9]))]) + "]")
     text += "\n".join(lines) + ("\n" if lines else "")
     points = np.asarray(state["points"], dtype="<f4").reshape(-1, 2)
     ends = np.cumsum(counts)
-    text += "keyframe_points:\n" + "".join(
+    text += "keyframe_points:{}\n".format("" if len(counts) else " []") + "".join(
         "- '{}'\n".format(base64.b64encode(points[ends[k] - counts[k]:ends[k]].tobytes()).decode("ascii"))
         for k in range(len(counts)))
     edges = np.asarray(state["edges"], dtype=float).reshape(-1, 11).copy()
