@@ -173,7 +173,7 @@ def test_a_window_too_short_for_a_fit_is_refused():
 
 # ---------------------------------------------------------------------- live odometry
 def live_tracker(wait=1.0):
-    from ndt2d_mapping.nodes.data_handle_node import OdometryTracker
+    from ndt2d_mapping.poses import OdometryTracker
 
     tracker = OdometryTracker(max_jump=0.5, wait=wait)
     for t in np.arange(4.9, 5.05, 0.02):          # standing still up to 5.04 s

@@ -5,6 +5,7 @@ Used for the laser pose of every ray of a scan (from tf lookups or odometry), an
 from __future__ import annotations
 
 import math
+import threading
 from typing import Optional, Tuple
 
 import numpy as np
@@ -125,3 +126,65 @@ class PoseHistory:
             return math.inf, math.inf
         tw = np.abs(self._twist[first:last])
         return float(tw[:, 0].max()), float(tw[:, 1].max())
+
+
+class OdometryTracker:
+    """The latest odometry and a short history (gating, the thesis's "latest odometry"),
+    odometry jumps counted.  Thread-safe: the /odom callback adds, the worker reads.
+    ``wait`` (s of wall time): how long :meth:`wait_until` waits for a sample."""
+
+    def __init__(self, max_jump: float, wait: float = 0.0):
+        self.history = PoseHistory(max_age=10.0)
+        self.max_jump = max_jump
+        self.wait = wait
+        self.jumps = 0
+        self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)
+        self._samples = 0             # added so far
+        self._quiet = False           # a whole wait passed without a sample
+        self._last = None
+
+    def add(self, stamp: float, pose, twist):
+        """A validated odometry sample; returns (distance, turn, dt) when it jumped."""
+        jumped = None
+        with self._lock:
+            if self._last is not None:
+                last_t, last = self._last
+                jump = math.hypot(pose[0] - last[0], pose[1] - last[1])
+                turn = abs(math.remainder(pose[2] - last[2], 2 * math.pi))
+                if stamp >= last_t and (jump > self.max_jump or turn > self.max_jump):
+                    self.jumps += 1
+                    jumped = (jump, turn, stamp - last_t)
+            self._last = (stamp, tuple(pose))
+            self.history.append(stamp, pose, twist)
+            self._samples += 1
+            self._quiet = False
+            self._arrived.notify_all()
+        return jumped
+
+    def wait_until(self, t: float) -> bool:
+        """Wait (at most ``wait`` s) for a sample at or after ``t``; whether one is here.
+        /odom and the scan come on connections of their own, and a scan's own odometry
+        may arrive after it: gating and the latest odometry then see what a recording
+        holds.  Odometry that stayed quiet for a whole wait is not waited for again
+        until its next sample (a robot without /odom pays one wait, not one a scan)."""
+        with self._arrived:
+            if self._quiet or self.wait <= 0:
+                return self.history.wait_until(t)
+            before = self._samples
+            covered = self._arrived.wait_for(lambda: self.history.wait_until(t), self.wait)
+            if not covered and self._samples == before:
+                self._quiet = True
+            return covered
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self.history)
+
+    def at_or_before(self, t: float):
+        with self._lock:
+            return self.history.at_or_before(t)
+
+    def max_speeds(self, t0: float, t1: float):
+        with self._lock:
+            return self.history.max_speeds(t0, t1)

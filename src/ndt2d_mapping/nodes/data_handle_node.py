@@ -43,7 +43,7 @@ from ..errors import ConfigError, InputRejected, MapFileError
 from ..initial_pose import FLOODED, InitialPoseGate
 from ..laser_poses import LookupSource
 from ..mapfile import other_session_map, refuse_replacing_map, session_path
-from ..poses import PoseHistory, PoseOutOfRange
+from ..poses import OdometryTracker, PoseOutOfRange
 from ..reasons import Reason
 from ..safe_write import fallback_path, target_problem
 from ..session import Session
@@ -58,68 +58,6 @@ from .services import MapServices
 from .tf_input import CheckedTransformListener
 
 TF_CACHE_TIME = 30.0        # s of transforms the tf buffer keeps
-
-
-class OdometryTracker:
-    """The latest odometry and a short history (gating, the thesis's "latest odometry"),
-    odometry jumps counted.  Thread-safe: the /odom callback adds, the worker reads.
-    ``wait`` (s of wall time): how long :meth:`wait_until` waits for a sample."""
-
-    def __init__(self, max_jump: float, wait: float = 0.0):
-        self.history = PoseHistory(max_age=10.0)
-        self.max_jump = max_jump
-        self.wait = wait
-        self.jumps = 0
-        self._lock = threading.Lock()
-        self._arrived = threading.Condition(self._lock)
-        self._samples = 0             # added so far
-        self._quiet = False           # a whole wait passed without a sample
-        self._last = None
-
-    def add(self, stamp: float, pose, twist):
-        """A validated odometry sample; returns (distance, turn, dt) when it jumped."""
-        jumped = None
-        with self._lock:
-            if self._last is not None:
-                last_t, last = self._last
-                jump = math.hypot(pose[0] - last[0], pose[1] - last[1])
-                turn = abs(math.remainder(pose[2] - last[2], 2 * math.pi))
-                if stamp >= last_t and (jump > self.max_jump or turn > self.max_jump):
-                    self.jumps += 1
-                    jumped = (jump, turn, stamp - last_t)
-            self._last = (stamp, tuple(pose))
-            self.history.append(stamp, pose, twist)
-            self._samples += 1
-            self._quiet = False
-            self._arrived.notify_all()
-        return jumped
-
-    def wait_until(self, t: float) -> bool:
-        """Wait (at most ``wait`` s) for a sample at or after ``t``; whether one is here.
-        /odom and the scan come on connections of their own, and a scan's own odometry
-        may arrive after it: gating and the latest odometry then see what a recording
-        holds.  Odometry that stayed quiet for a whole wait is not waited for again
-        until its next sample (a robot without /odom pays one wait, not one a scan)."""
-        with self._arrived:
-            if self._quiet or self.wait <= 0:
-                return self.history.wait_until(t)
-            before = self._samples
-            covered = self._arrived.wait_for(lambda: self.history.wait_until(t), self.wait)
-            if not covered and self._samples == before:
-                self._quiet = True
-            return covered
-
-    def __len__(self) -> int:
-        with self._lock:
-            return len(self.history)
-
-    def at_or_before(self, t: float):
-        with self._lock:
-            return self.history.at_or_before(t)
-
-    def max_speeds(self, t0: float, t1: float):
-        with self._lock:
-            return self.history.max_speeds(t0, t1)
 
 
 class OdometryHandler:
