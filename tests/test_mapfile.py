@@ -213,7 +213,7 @@ EXACT_DEFECTS = [
     (duplicate_cell, ["duplicate"]),
     (set_item("columns", ["ix", "iy", "n"]), ["columns"]),
     (set_item("cell_size", 0.25), ["cell_size"]),
-    (set_item("config", {"cell_size": 0.5, "colour": "red"}), ["bad 'config'", "colour"]),
+    (set_item("config", {"cell_size": "red"}), ["bad 'config'", "cell_size"]),
     (set_item("config", {"line_fit": "ransac"}), ["bad 'config'", "line_fit"]),
     (set_item("rows", [1, 2]), ["'rows'"]),
 ]
@@ -231,6 +231,15 @@ def test_malformed_exact_files_refused(tmp_path, change, words):
     for word in words:
         assert word in message
     assert open(path, "rb").read() == before       # loading never writes
+
+
+def test_a_config_key_of_another_version_is_left_out(tmp_path):
+    """A map written by a newer version (a config key this one does not know) loads with
+    the rest of its configuration."""
+    path, _, _, _ = saved_map(tmp_path, "exact")
+    original = load_map(path).config
+    rewrite(path, lambda doc: doc["config"].update(colour="red"))
+    assert load_map(path).config == original
 
 
 def unknown_pending_cell(doc):

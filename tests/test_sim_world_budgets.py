@@ -242,7 +242,8 @@ def test_upright_boxes_cut_together_give_their_rectangles(x, y, sx, sy, yaw, hei
     (polygon,) = footprint.polygons
     c, s = math.cos(yaw), math.sin(yaw)
     corners = np.array([[x + c * u - s * v, y + s * u + c * v] for u in (-sx / 2, sx / 2) for v in (-sy / 2, sy / 2)])
-    assert sorted(map(tuple, np.round(polygon, 6))) == sorted(map(tuple, np.round(corners, 6)))
+    assert polygon.shape == corners.shape
+    assert np.abs(polygon[:, None, :] - corners[None, :, :]).max(axis=2).min(axis=1).max() < 1e-9
     area = 0.5 * np.sum(polygon[:, 0] * np.roll(polygon[:, 1], -1) - np.roll(polygon[:, 0], -1) * polygon[:, 1])
     assert area == pytest.approx(sx * sy, rel=1e-9)                                 # counter-clockwise
     assert tuple(polygon[0]) == min(map(tuple, polygon))
