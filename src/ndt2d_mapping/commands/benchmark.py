@@ -114,7 +114,7 @@ def _init_node(name: str) -> None:
         rospy.init_node(name, anonymous=True, disable_signals=True)
 
 
-SUBSCRIBED = ("/odom", "/tf", "/laser", "/ground_truth/odom", "/joint_states")
+SUBSCRIBED = ("/odom", "/tf", "/scan", "/ground_truth/odom", "/joint_states")
 
 
 def subscribe_diagnostics() -> dict:
@@ -138,7 +138,7 @@ def bench_sim_node(seconds: float = 20.0) -> None:
     (each world in a process of its own: a rospy node belongs to one master); then with
     a subscriber on every topic, so that every message is also serialised and sent."""
     print("simulator node through ROS (roslaunch sim.launch real_time_factor:=0; /clock, /odom, tf, /joint_states, "
-          "/laser all published), sim seconds per wall second over {:.0f} s:".format(seconds))
+          "/scan all published), sim seconds per wall second over {:.0f} s:".format(seconds))
     for name, listen in (("obstacles", False), ("willow_garage", False), ("willow_garage", True)):
         output = subprocess.run([sys.executable, "-m", "ndt2d_mapping.commands.benchmark", "--child-sim-node", name,
                                  "--seconds", str(seconds)] + (["--listen-all"] if listen else []),
@@ -373,7 +373,7 @@ def bench_node(seconds: float = 20.0, rate: float = 40.0, beams: int = 2000) -> 
                    "save_path:=/tmp/ndt2d_benchmark_node.yaml"):
         _init_node("benchmark")
         diagnostics = subscribe_diagnostics()
-        laser = rospy.Publisher("/laser", LaserScan, queue_size=100)
+        laser = rospy.Publisher("/scan", LaserScan, queue_size=100)
         broadcaster = tf2_ros.TransformBroadcaster()
         deadline = time.time() + 60
         while laser.get_num_connections() == 0 and time.time() < deadline:
