@@ -169,8 +169,16 @@ matcher:
   search_window_xy: [0.5, 2.0]
   # ... heading window: at least, at most [rad]
   search_window_yaw: [0.4363323129985824, 3.141592653589793]
-  # ... its best distinct poses refined by NDT (the best refined one wins)
+  # ... its best distinct poses refined by NDT (the best refined one wins) ...
   search_refine: 3
+  # ... poses this far apart in translation or heading being distinct (other hypotheses)
+  # [m, rad] ...
+  search_distinct: [0.5, 0.08726646259971647]
+  # ... those scoring at least this fraction of the best
+  search_refine_within: 0.8
+  # NDT refines a searched pose under the motion prior this many times wider in standard
+  # deviation (the search has bounded the pose already)
+  search_refine_prior: 2.0
   # a best score below this fraction of the recent good matches' widens the window (twice
   # as large, up to its maximum) and searches again
   search_widen_below: 0.6
@@ -221,8 +229,6 @@ loop_closure:
   search_yaw: 0.4363323129985824
   # heading step of the correlative search [rad]
   yaw_step: 0.03490658503988659
-  # translation step of the correlative search [m]
-  raster_resolution: 0.3
   # keyframes around a candidate that form its submap ...
   submap_keyframes: 10
   # ... and the current keyframes matched against it
@@ -233,7 +239,8 @@ loop_closure:
   closed_interval: 10
   # candidates verified per search
   max_candidates: 2
-  # a closure needs this share of the query within 3 sigma of the submap ...
+  # a closure needs its refined pose's correlative score (the likelihood of the query's
+  # points near the submap) to reach this ...
   min_overlap: 0.55
   # ... a best correlative peak scoring at least this (mean raster likelihood per point)
   # ...

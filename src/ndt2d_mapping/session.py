@@ -204,7 +204,9 @@ class Session:
             out["slam"] = {"keyframes": slam["keyframes"], "keyframe_bytes": slam["keyframe_bytes"],
                            "scans_matched": slam["matched"], "scans_predicted": slam["predicted"],
                            "failed_matches": sum(slam["failed"].values()), "degenerate": slam["degenerate"],
-                           "loops_closed": slam["loops_closed"], "loops_removed": slam["loops_removed"]}
+                           "failed_by_reason": dict(slam["failed"]),
+                           "loops_closed": slam["loops_closed"], "loops_removed": slam["loops_removed"],
+                           "loops_inconsistent": slam["loops_inconsistent"], "graph_errors": slam["graph_errors"]}
         if "localization" in extra:
             out["localization"] = extra["localization"]
         return out
@@ -227,6 +229,9 @@ class Session:
             lines.append("SLAM: {} keyframes, {} scans matched, {} failed matches, {} degenerate, {} loop closures "
                          "kept ({} removed)".format(slam["keyframes"], slam["scans_matched"], slam["failed_matches"],
                                                    slam["degenerate"], slam["loops_closed"], slam["loops_removed"]))
+            if slam["graph_errors"]:
+                lines.append("SLAM: {} optimisations GTSAM could not do (the edge weakened, mapping went on)".format(
+                    slam["graph_errors"]))
         return "\n".join(lines)
 
     # ------------------------------------------------------------------ files

@@ -187,12 +187,15 @@ def score(grid: CorrelativeGrid, points: np.ndarray, pose, min_known: float = 0.
 
 def search(grid: CorrelativeGrid, points: np.ndarray, centre, window: float, yaw_window: float,
            yaw_step: float, prior: Optional[Tuple[np.ndarray, np.ndarray]] = None, prior_softness: float = 3.0,
-           candidates: int = 4, fine_yaw_step: Optional[float] = None, min_known: float = 0.4) -> List[Candidate]:
+           candidates: int = 4, fine_yaw_step: Optional[float] = None, min_known: float = 0.4,
+           distinct: Optional[Tuple[float, float]] = None) -> List[Candidate]:
     """The best poses of ``points`` (N, 2, their own frame) within ±``window`` m and
     ±``yaw_window`` rad of ``centre`` (3,), best first: the coarsest level searched at
     every heading (``yaw_step``) and translation (its pixel size), the best
     ``candidates`` refined at the fine level (pixel steps, headings ``fine_yaw_step``
-    around each).  ``prior``: (pose (3,), information (3, 3)) weighing the scores."""
+    around each).  ``prior``: (pose (3,), information (3, 3)) weighing the scores;
+    ``distinct``: (m, rad): candidates at least this far apart in translation or heading
+    (other hypotheses, not neighbours of one peak)."""
     centre = np.asarray(centre, dtype=float)
     points = np.asarray(points, dtype=float).reshape(-1, 2)
     if not len(points) or not len(grid):
@@ -217,7 +220,21 @@ def search(grid: CorrelativeGrid, points: np.ndarray, centre, window: float, yaw
     poses = np.stack(np.broadcast_arrays(tx[None, :, None], ty[None, None, :], yaws[:, None, None]), axis=-1)
     weighted = coarse if prior is None else \
         coarse * prior_weight(poses + np.array([0.5, 0.5, 0.0]) * (width * r), prior[0], prior[1], prior_softness)
-    order = np.argsort(weighted, axis=None)[::-1][:candidates]
+    order = np.argsort(weighted, axis=None)[::-1]
+    if distinct is None:
+        order = order[:candidates]
+    else:
+        flat_poses = poses.reshape(-1, 3)
+        chosen: List[int] = []
+        for flat in order[:max(candidates * 400, 2000)]:
+            pose = flat_poses[flat]
+            if all(math.hypot(pose[0] - flat_poses[other][0], pose[1] - flat_poses[other][1]) >= distinct[0] or
+                   abs(math.remainder(pose[2] - flat_poses[other][2], 2 * math.pi)) >= distinct[1]
+                   for other in chosen):
+                chosen.append(int(flat))
+                if len(chosen) == candidates:
+                    break
+        order = chosen
     fine_step = fine_yaw_step if fine_yaw_step is not None else yaw_step / 4
     fine_count = int(math.floor(0.5 * yaw_step / fine_step + 1e-9)) if fine_step > 0 else 0
     sub = np.arange(width)

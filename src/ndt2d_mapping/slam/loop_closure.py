@@ -2,23 +2,23 @@
 pose graph a robust edge.
 
 1. **Candidates**: keyframes outside the local map (at least ``min_travel`` m of path
-   back) whose estimated position lies within the current pose uncertainty: a radius of
-   ``search_radius`` + ``drift_rate`` × the path travelled since the robot was last
-   known to be consistent with the old map (the last accepted closure, or the
-   candidate itself), at most ``max_search_radius``.
+   back) whose estimated position lies within the chain's uncertainty: a radius of
+   ``search_radius`` + 3σ of the drift the chain may have accumulated between the two
+   (drift.py), at most ``max_search_radius``.
 2. **Correlative search** (Olson 2009; slam_toolbox, Cartographer): the query (the
    current keyframe and the few before it, in its frame) is scored exhaustively over a
-   window of translations (the radius) and headings (± ``search_yaw``) against a
-   likelihood raster of the candidate's submap (its neighbouring keyframes), max-pooled
-   to ``raster_resolution``: drift of metres and tens of degrees is found without a
-   starting guess inside any basin.
+   window of translations (the radius) and headings (the chain's drift, at most
+   ``search_yaw``) against the likelihood raster of the candidate's submap (its
+   neighbouring keyframes), coarse to fine (correlative.py, the front end's search):
+   drift of metres and tens of degrees is found without a starting guess inside any basin.
 3. **Verification**: NDT registration from the best correlative pose; accepted only if
-   it converges with ``min_overlap`` of the query within 3σ of the submap's cells, is not
-   degenerate, and the best correlative peak is unambiguous (the best peak more than
+   it converges with a correlative score of at least ``min_overlap`` there, and the best
+   correlative peak is unambiguous (the best peak more than
    ``ambiguity_distance`` away scores below ``max_ambiguity`` times it: a corridor or a
    row of identical rooms is not a place).
-4. The edge gets a **robust kernel** (pose_graph.py); after optimising, a closure whose
-   residual stays above the chi-square gate is taken out again.
+4. The closure must ask for a correction the chain could have drifted (drift.py);
+   the pose graph then decides (GNC over the whole graph, pose_graph.py): a closure is
+   kept when it agrees with the chain and the other closures.
 """
 from __future__ import annotations
 
@@ -27,11 +27,12 @@ from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from .. import se2
 from ..settings import check, knob
+from .correlative import CorrelativeGrid, score, search
 from .matcher import LocalMap, MatcherConfig, MatchResult, match, voxel_filter
+from .registration import subsample, yaw_step_for
 
 
 KERNELS = ("cauchy", "huber", "none")
@@ -49,14 +50,13 @@ class LoopConfig:
     max_search_radius: float = knob(8.0, "... at most this; the correlative search covers the same window", "m", gt=0)
     search_yaw: float = knob(math.radians(25.0), "headings searched around the estimate", "rad", gt=0)
     yaw_step: float = knob(math.radians(2.0), "heading step of the correlative search", "rad", gt=0)
-    raster_resolution: float = knob(0.3, "translation step of the correlative search", "m", gt=0)
     submap_keyframes: int = knob(10, "keyframes around a candidate that form its submap ...", ge=1)
     query_keyframes: int = knob(5, "... and the current keyframes matched against it", ge=1)
     search_interval: int = knob(3, "keyframes between two searches", ge=1)
     closed_interval: int = knob(10, "keyframes after an accepted closure before the next search", ge=0)
     max_candidates: int = knob(2, "candidates verified per search", ge=1)
-    min_overlap: float = knob(0.55, "a closure needs this share of the query within 3 sigma of the submap ...",
-                              ge=0, le=1)
+    min_overlap: float = knob(0.55, "a closure needs its refined pose's correlative score (the likelihood of the "
+                              "query's points near the submap) to reach this ...", ge=0, le=1)
     min_correlative_score: float = knob(0.35, "... a best correlative peak scoring at least this (mean raster "
                                         "likelihood per point) ...", ge=0, le=1)
     max_ambiguity: float = knob(0.9, "... and no other place (ambiguity_distance or 10 deg away) scoring above "
@@ -92,72 +92,6 @@ class LoopCandidate:
     match: MatchResult
     correlative_score: float
     ambiguity: float
-
-
-class LikelihoodRaster:
-    """The best bounded NDT score exp(−d2/2·m) over cells at every pixel of a grid covering
-    a local map, then max-pooled to ``resolution``: a point within a pixel of a
-    surface scores as if on it (the NDT refinement takes it from there)."""
-
-    def __init__(self, local_map: LocalMap, resolution: float, fine_resolution: float = 0.1,
-                 around: Optional[Tuple[np.ndarray, float]] = None):
-        """``around``: (centre (2,), half width) to cover only that square of the map."""
-        target = local_map.fine
-        pool = max(1, int(round(resolution / fine_resolution)))
-        fine = resolution / pool
-        points = local_map.points
-        if around is not None:
-            centre, half = around
-            points = points[(np.abs(points - np.asarray(centre)[:2]) <= half).all(axis=1)]
-        if not len(points):
-            self.origin, self.resolution, self.image = np.zeros(2), resolution, np.zeros((1, 1))
-            return
-        low = points.min(axis=0) - 1.0
-        high = points.max(axis=0) + 1.0
-        shape = np.ceil((high - low) / resolution).astype(int) + 1
-        width, height = shape * pool
-        ix, iy = np.meshgrid(np.arange(width), np.arange(height), indexing="ij")
-        centres = low + (np.column_stack([ix.ravel(), iy.ravel()]) + 0.5) * fine
-        which, flat = target.lookup(centres)
-        d = centres[which] - target.mean[flat]
-        inv = target.inverse[flat]
-        m = inv[:, 0] * d[:, 0] ** 2 + 2 * inv[:, 1] * d[:, 0] * d[:, 1] + inv[:, 2] * d[:, 1] ** 2
-        best = np.zeros(len(centres))
-        np.maximum.at(best, which, np.exp(-0.5 * target.d2 * m))
-        image = best.reshape(width, height)
-        self.image = image.reshape(shape[0], pool, shape[1], pool).max(axis=(1, 3))
-        self.origin, self.resolution = low, resolution
-
-
-def correlative_search(raster: LikelihoodRaster, points: np.ndarray, centre, window: float, yaw_window: float,
-                       yaw_step: float) -> List[Tuple[float, np.ndarray]]:
-    """Score ``points`` (N, 2, own frame) at every pose within ±``window`` m and
-    ±``yaw_window`` of ``centre`` (steps: the raster's resolution, ``yaw_step``).
-    Returns [(mean likelihood per point, pose (3,))] of the best pose at each heading."""
-    r = raster.resolution
-    half = int(math.ceil(window / r))
-    size = 2 * half + 1
-    padded = np.pad(raster.image, half + 1)
-    windows = sliding_window_view(padded, (size, size))
-    limit = np.array(windows.shape[:2]) - 1
-    steps = int(math.floor(yaw_window / yaw_step)) if yaw_step > 0 else 0
-    results = []
-    count = max(1, len(points))
-    for k in range(-steps, steps + 1):
-        yaw = centre[2] + k * yaw_step
-        moved = se2.transform_points((centre[0], centre[1], yaw), points)
-        base = np.floor((moved - raster.origin) / r).astype(np.int64) + 1     # +1: the pad
-        # Shift (a, b) ∈ [−half, half]² puts the point in pixel base + (a, b); in the
-        # padded image that is window (base) at offset (a + half, b + half).
-        ok = (base >= 0).all(axis=1) & (base <= limit).all(axis=1)
-        if not ok.any():
-            continue
-        cells, counts = np.unique(base[ok], axis=0, return_counts=True)
-        scores = np.tensordot(counts.astype(float), windows[cells[:, 0], cells[:, 1]], axes=(0, 0))
-        a, b = np.unravel_index(int(np.argmax(scores)), scores.shape)
-        pose = np.array([centre[0] + (a - half) * r, centre[1] + (b - half) * r, yaw])
-        results.append((float(scores[a, b]) / count, pose, scores))
-    return results
 
 
 class LoopCloser:
@@ -243,52 +177,42 @@ class LoopCloser:
 def find_place(submap: LocalMap, query: np.ndarray, centre, radius: float, yaw_window: float,
                matcher: MatcherConfig, config: LoopConfig) -> Optional[Tuple[MatchResult, float, float]]:
     """Where ``query`` (points in its own frame) lies in ``submap``, searched within
-    ±``radius`` m and ±``yaw_window`` of ``centre``: a correlative search, the NDT
-    refinement of its best peak, and the ambiguity test (see the module docstring).
-    (match, correlative score, ambiguity), or None if not found or not unambiguous."""
-    reach = float(np.hypot(query[:, 0], query[:, 1]).max()) if len(query) else 0.0
-    raster = LikelihoodRaster(submap, config.raster_resolution, around=(centre, radius + reach + 1.0))
-    peaks = correlative_search(raster, query, centre, radius, yaw_window, config.yaw_step)
-    if not peaks:
+    ±``radius`` m and ±``yaw_window`` of ``centre``: the correlative search of the front
+    end (correlative.py) with no prior, the NDT refinement of its best peak, and the
+    ambiguity test against the best peak elsewhere (see the module docstring).  (match,
+    correlative score, ambiguity), or None if not found or not unambiguous."""
+    points = subsample(query, matcher.search_points)
+    levels = max(matcher.search_levels, int(math.ceil(math.log2(max(1.0, radius / (4 * matcher.search_resolution))))))
+    levels = min(levels, 4)
+    reach = float(np.hypot(points[:, 0], points[:, 1]).max()) if len(points) else 0.0
+    grid = CorrelativeGrid(submap.points, matcher.search_resolution, matcher.search_sigma, levels,
+                           around=(np.asarray(centre, dtype=float)[:2], radius + reach + 1.0))
+    pixel = matcher.search_resolution * (1 << levels)
+    peaks = search(grid, points, centre, radius, yaw_window, min(config.yaw_step, yaw_step_for(points, pixel)),
+                   candidates=2, distinct=(config.ambiguity_distance, math.radians(10.0)))
+    if not peaks or peaks[0].raw < config.min_correlative_score:
         return None
-    best_score, best_pose, best_scores = max(peaks, key=lambda p: p[0])
-    if best_score < config.min_correlative_score:
+    best = peaks[0]
+    result = match(submap, query, best.pose, config=matcher, levels=[submap.level_count - 1])
+    # The refined pose must explain the query where the submap has something (the query's
+    # keyframes may see more than the submap's): its correlative score there.
+    # A degenerate match (a corridor's axis unconstrained) is no closure: its pose along
+    # that axis is the search's guess, and a wrong one bends the map.
+    if not result.success or result.degenerate or score(grid, points, result.pose) < config.min_overlap:
         return None
-    result = match(submap, query, best_pose, config=matcher)
-    if not result.success or result.overlap < config.min_overlap or result.degenerate:
-        return None
-    # Ambiguity: the best correlative peak that is another place (another heading, or the
-    # same heading more than ambiguity_distance away), refined too.  If it converges to the
-    # same pose it was the same basin; if it converges elsewhere with nearly the same
-    # score, the place is ambiguous (a corridor, identical rooms).
-    rival_score, rival_pose = -1.0, None
-    for score, pose, _ in peaks:
-        if abs(math.remainder(pose[2] - best_pose[2], 2 * math.pi)) > math.radians(10) and score > rival_score:
-            rival_score, rival_pose = score, pose
-    far_score, far_pose = _far_peak(best_scores, centre, best_pose, raster.resolution, config.ambiguity_distance)
-    if far_pose is not None and far_score / len(query) > rival_score:
-        rival_score, rival_pose = far_score / len(query), far_pose
+    # Ambiguity: the best peak that is another place (another heading, or more than
+    # ambiguity_distance away), refined too.  If it converges to the same pose it was the
+    # same basin; if it converges elsewhere, or not at all, the ratio of the two scores
+    # says how much more the best place explains the query (a corridor, identical rooms).
     ambiguity = 0.0
-    if rival_pose is not None and rival_score > config.max_ambiguity * config.min_correlative_score:
-        rival = match(submap, query, rival_pose, config=matcher)
+    if len(peaks) > 1 and peaks[1].raw > config.max_ambiguity * config.min_correlative_score:
+        rival = match(submap, query, peaks[1].pose, config=matcher, levels=[submap.level_count - 1])
         elsewhere = se2.distance(rival.pose, result.pose) > config.ambiguity_distance or \
             se2.angle_difference(rival.pose, result.pose) > math.radians(10)
-        if rival.success and elsewhere:
-            ambiguity = rival.score / result.score if result.score > 0 else 1.0
+        if not rival.success:
+            ambiguity = peaks[1].raw / best.raw
+        elif elsewhere:
+            ambiguity = score(grid, points, rival.pose) / max(1e-9, score(grid, points, result.pose))
     if ambiguity > config.max_ambiguity:
         return None
-    return result, best_score, ambiguity
-
-
-def _far_peak(scores: np.ndarray, centre, best: np.ndarray, resolution: float, distance: float):
-    """(score, pose) of the best cell of a translation grid ``scores`` (around the search
-    ``centre``) farther than ``distance`` from ``best``; (−1, None) if none is."""
-    half = scores.shape[0] // 2
-    steps = (np.arange(scores.shape[0]) - half) * resolution
-    x, y = centre[0] + steps, centre[1] + steps
-    far = np.hypot(x[:, None] - best[0], y[None, :] - best[1]) > distance
-    if not far.any():
-        return -1.0, None
-    masked = np.where(far, scores, -np.inf)
-    a, b = np.unravel_index(int(np.argmax(masked)), scores.shape)
-    return float(masked[a, b]), np.array([x[a], y[b], best[2]])
+    return result, best.raw, ambiguity

@@ -105,7 +105,14 @@ class MatcherConfig:
                                                gt=0, length=2)
     search_window_yaw: Tuple[float, ...] = knob((math.radians(25.0), math.pi), "... heading window: at least, "
                                                 "at most [rad]", gt=0, le=math.pi, length=2)
-    search_refine: int = knob(3, "... its best distinct poses refined by NDT (the best refined one wins)", ge=1)
+    search_refine: int = knob(3, "... its best distinct poses refined by NDT (the best refined one wins) ...", ge=1)
+    search_distinct: Tuple[float, ...] = knob((0.5, math.radians(5.0)), "... poses this far apart in translation "
+                                              "or heading being distinct (other hypotheses) [m, rad] ...",
+                                              gt=0, length=2)
+    search_refine_within: float = knob(0.8, "... those scoring at least this fraction of the best", ge=0, le=1)
+    search_refine_prior: float = knob(2.0, "NDT refines a searched pose under the motion prior this many times "
+                                      "wider in standard deviation (the search has bounded the pose already)",
+                                      gt=0)
     search_widen_below: float = knob(0.6, "a best score below this fraction of the recent good matches' widens "
                                      "the window (twice as large, up to its maximum) and searches again",
                                      ge=0, le=1)
@@ -329,9 +336,11 @@ def _limit(step: np.ndarray, config: MatcherConfig) -> np.ndarray:
 
 
 def _line_search(objective, pose: np.ndarray, value: float, gradient: np.ndarray, step: np.ndarray):
-    """(α·``step``, the objective's value and derivatives there) for the first α = 1, ½, …
-    ≥ 1/32 that decreases the objective enough (Armijo), or None.  The full step, usually
-    taken, is evaluated with its derivatives at once."""
+    """(α·``step``, the objective's value and derivatives there) for the first α, from 1,
+    that decreases the objective enough (Armijo), or None once α < 1/32.  The full step,
+    usually taken, is evaluated with its derivatives at once; after a failed try the next
+    α minimises the quadratic through the value, the slope and the failed value (Nocedal
+    & Wright 3.5), kept within [0.1, 0.5] of the last."""
     slope = float(gradient @ step)
     if not slope < 0:
         return None
@@ -342,7 +351,9 @@ def _line_search(objective, pose: np.ndarray, value: float, gradient: np.ndarray
             if alpha != 1.0:
                 evaluated = objective.value(pose + alpha * step, 2)
             return alpha * step, evaluated
-        alpha *= 0.5
+        curvature = evaluated[1] - value - slope * alpha
+        guess = -slope * alpha * alpha / (2.0 * curvature) if curvature > 0 else 0.5 * alpha
+        alpha = min(0.5 * alpha, max(0.1 * alpha, guess))
     return None
 
 

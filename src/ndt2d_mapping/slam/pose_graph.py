@@ -51,6 +51,7 @@ class Edge:
     kind: str = ODOMETRY
     factor: int = -1              # ISAM2's factor index (for removal)
     active: bool = True
+    noise: object = None          # its GTSAM noise model (built once)
 
 
 @dataclass
@@ -93,9 +94,10 @@ def _gaussian(covariance: np.ndarray):
     return gtsam.noiseModel.Gaussian.Covariance(conditioned(covariance))
 
 
-def _between(edge: Edge, noise=None):
-    return gtsam.BetweenFactorPose2(edge.i, edge.j, _pose2(edge.relative),
-                                    noise if noise is not None else _gaussian(edge.covariance))
+def _between(edge: Edge):
+    if edge.noise is None:
+        edge.noise = _gaussian(edge.covariance)
+    return gtsam.BetweenFactorPose2(edge.i, edge.j, _pose2(edge.relative), edge.noise)
 
 
 class PoseGraph:
@@ -180,7 +182,7 @@ class PoseGraph:
             # rebuilt from the current estimate (every pose stays connected).
             for edge in self._pending_factors:
                 if edge is not None:
-                    edge.covariance = np.diag([1.0, 1.0, 1.0])
+                    edge.covariance, edge.noise = np.diag([1.0, 1.0, 1.0]), None
             self._new_factors, self._new_values, self._pending_factors = (gtsam.NonlinearFactorGraph(), gtsam.Values(),
                                                                           [])
             self._fail(error)

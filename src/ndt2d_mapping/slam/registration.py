@@ -35,7 +35,9 @@ def register(local_map: LocalMap, query: np.ndarray, prior: Prior, config: Match
              typical_score: float = 0.5, times: Optional[np.ndarray] = None) -> MatchResult:
     """``query`` (N, 2, the scan's frame) registered to ``local_map`` around
     ``prior.pose``.  The window: 3σ of ``prior`` clipped to the configured least and most;
-    the search's best ``search_refine`` distinct poses are refined by NDT, and the refined
+    the search's best ``search_refine`` distinct poses (``search_distinct`` apart, scoring at
+    least ``search_refine_within`` of the best) are refined by NDT under the prior widened
+    ``search_refine_prior`` times, and the refined
     match with the best correlative score there weighed by the prior wins; while that fails, or its
     correlative score is below ``search_widen_below`` × ``typical_score`` (the recent good
     matches'), the search is done again twice as wide with the prior's deviations doubled.
@@ -60,17 +62,15 @@ def register(local_map: LocalMap, query: np.ndarray, prior: Prior, config: Match
     while True:
         information = prior.information / (widened * widened)
         found = search(raster, points, prediction, window_xy, window_yaw, yaw_step, prior=(prediction, information),
-                       prior_softness=config.search_prior_softness)
+                       prior_softness=config.search_prior_softness, candidates=config.search_refine,
+                       distinct=tuple(config.search_distinct))
         # The NDT pull: the motion prior as the search weighed it (the search bounded the
         # result already: no consistency gate, but no wandering off its start).
-        pull = Prior(prediction, prior.covariance * (widened * widened))
+        pull = Prior(prediction, prior.covariance * (widened * config.search_refine_prior) ** 2)
         refined = []
         for candidate in found:
-            if len(refined) >= config.search_refine:
-                break
-            if any(se2.distance(candidate.pose, c.pose) < 0.15 and se2.angle_difference(candidate.pose, c.pose) <
-                   math.radians(1.5) for c, _ in refined):
-                continue                    # the same basin as one refined already
+            if refined and candidate.score < config.search_refine_within * found[0].score:
+                break                       # too poor to win after refinement
             result = match(local_map, query, candidate.pose, pull, config, levels=[local_map.level_count - 1],
                            times=times, gate=False)
             if result.success and (se2.distance(result.pose, candidate.pose) > MAX_REFINEMENT[0] or
