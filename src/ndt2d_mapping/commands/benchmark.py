@@ -2,7 +2,7 @@
 
     benchmark                 # everything (the ROS parts start their own roslaunch on a free port)
     benchmark --only sim map  # some sections: sim, sim_node, map, match, draw, memory, node, realtime,
-                              # build, experiment
+                              # build, logs, experiment
     benchmark --json out.json
     benchmark --soak 30       # memory over a long run: the demo in real time, RSS vs the map's data
     benchmark --soak 3 --soak-interval 10      # a short one, to check it
@@ -25,7 +25,7 @@ from typing import Dict, List
 
 import numpy as np
 
-SECTIONS = ("sim", "sim_node", "map", "match", "draw", "memory", "node", "realtime", "build", "experiment")
+SECTIONS = ("sim", "sim_node", "map", "match", "draw", "memory", "node", "realtime", "build", "logs", "experiment")
 # The repository's sibling ../shared (resolved through the catkin workspace's symlink).
 FREIBURG = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.realpath(__file__)))))), "shared", "datasets", "freiburg-079-corrected.log.gz")
@@ -462,6 +462,71 @@ def bench_build() -> None:
     RESULTS["slam_build_ratio"] = known.scans_per_second / slam.scans_per_second
 
 
+# Issue 16's speed targets: scans/s of SLAM on Freiburg 079 and on each thinned log, SLAM
+# against the known-poses build of the same log in the same run, one registration.
+LOG_TARGETS = {"freiburg-079": 250.0}
+THINNED_TARGET, RATIO_TARGET, MATCH_TARGET_MS = 100.0, 20.0, 3.0
+
+
+def bench_logs(folder: str = "", model: str = "pr_moderate", seed: int = 1) -> None:
+    """SLAM (default preset) on every recorded log, its odometry corrupted (``model``,
+    ``seed``), against known_poses on the corrected log in the same run: scans/s of both,
+    their ratio, and one registration (correlative search + NDT refinement, timed call by
+    call).  The logs of ../shared/datasets where present, else the test excerpt."""
+    import glob
+    import tempfile
+
+    from ..carmen import carmen_scans
+    from ..offline import build
+    from ..presets import load_preset
+    from ..robustness import model_spec
+    from ..odometry_noise import corrupt_log
+    from ..slam import estimator as estimator_module
+
+    folder = folder or os.path.dirname(FREIBURG)
+    logs = sorted(glob.glob(os.path.join(folder, "*-corrected.log.gz")))
+    if not logs:
+        logs = [os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.realpath(
+            __file__))))), "tests", "data", "freiburg-101-excerpt.log.gz")]
+    print("SLAM on recorded logs ({} odometry, seed {}) against known_poses on the corrected log; targets: >= {:.0f} "
+          "scans/s on freiburg-079, >= {:.0f} on the others, SLAM >= 1/{:.0f} of known_poses, a registration <= {:.0f} "
+          "ms:".format(model, seed, LOG_TARGETS["freiburg-079"], THINNED_TARGET, RATIO_TARGET, MATCH_TARGET_MS))
+    odometry_model, _ = model_spec(model)
+    original = estimator_module.register
+    for path in logs:
+        name = os.path.basename(path).replace("-corrected.log.gz", "").replace(".log.gz", "")
+        _, known = build(load_preset("known_poses"), carmen_scans(path), path)
+        timings: List[float] = []
+
+        def timed(*args, **kwargs):
+            started = time.perf_counter()
+            result = original(*args, **kwargs)
+            timings.append(time.perf_counter() - started)
+            return result
+
+        with tempfile.TemporaryDirectory() as work:
+            raw, truth = os.path.join(work, "raw.log.gz"), os.path.join(work, "truth.tum")
+            corrupt_log(path, raw, truth, odometry_model, seed=seed)
+            estimator_module.register = timed
+            try:
+                _, slam = build(load_preset("default"), carmen_scans(raw), raw)
+            finally:
+                estimator_module.register = original
+        ratio = known.scans_per_second / max(1e-9, slam.scans_per_second)
+        median = 1000.0 * float(np.median(timings)) if timings else float("nan")
+        target = LOG_TARGETS.get(name, THINNED_TARGET)
+        RESULTS["logs/" + name] = {"slam_scans_per_s": slam.scans_per_second, "known_scans_per_s":
+                                   known.scans_per_second, "ratio": ratio, "registration_ms_median": median}
+        report("logs/" + name + "/slam_scans_per_s", slam.scans_per_second,
+               "{:<16} {:6,} scans: SLAM {:5.0f} scans/s ({}), known_poses {:6,.0f} scans/s, 1/{:.0f} of it ({}); "
+               "registration median {:.1f} ms, 90th percentile {:.1f} ms ({})".format(
+                   name, slam.scans_read, slam.scans_per_second, "met" if slam.scans_per_second >= target else
+                   "target {:.0f}".format(target), known.scans_per_second, ratio,
+                   "met" if ratio <= RATIO_TARGET else "target 1/{:.0f}".format(RATIO_TARGET), median,
+                   1000.0 * float(np.percentile(timings, 90)) if timings else float("nan"),
+                   "met" if median <= MATCH_TARGET_MS else "target {:.0f} ms".format(MATCH_TARGET_MS)))
+
+
 def bench_realtime(seconds: float = 60.0) -> None:
     """The simulator in real time (willow_garage, realistic odometry) and data_handle with
     SLAM: does the mapper keep up with 10 Hz × 720 rays?"""
@@ -848,6 +913,8 @@ def main(argv=None) -> int:
         bench_realtime()
     if "build" in args.only:
         bench_build()
+    if "logs" in args.only:
+        bench_logs()
     if "experiment" in args.only:
         bench_experiment()
     if args.json:
