@@ -175,7 +175,7 @@ matcher:
   # [m, rad] ...
   search_distinct: [0.5, 0.08726646259971647]
   # ... those scoring at least this fraction of the best
-  search_refine_within: 0.8
+  search_refine_within: 0.0
   # NDT refines a searched pose under the motion prior this many times wider in standard
   # deviation (the search has bounded the pose already)
   search_refine_prior: 2.0

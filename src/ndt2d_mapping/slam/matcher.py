@@ -109,7 +109,7 @@ class MatcherConfig:
     search_distinct: Tuple[float, ...] = knob((0.5, math.radians(5.0)), "... poses this far apart in translation "
                                               "or heading being distinct (other hypotheses) [m, rad] ...",
                                               gt=0, length=2)
-    search_refine_within: float = knob(0.8, "... those scoring at least this fraction of the best", ge=0, le=1)
+    search_refine_within: float = knob(0.0, "... those scoring at least this fraction of the best", ge=0, le=1)
     search_refine_prior: float = knob(2.0, "NDT refines a searched pose under the motion prior this many times "
                                       "wider in standard deviation (the search has bounded the pose already)",
                                       gt=0)
