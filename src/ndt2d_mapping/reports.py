@@ -4,6 +4,7 @@ the experiments) and its format; and the two ways they are printed."""
 from __future__ import annotations
 
 import math
+import os
 from typing import Dict, List, Mapping, Sequence, Tuple
 
 # key: (long label, short label, format)
@@ -66,3 +67,21 @@ def markdown_table(records: Sequence[Mapping[str, object]], leading: Sequence[Tu
             [formatted(record.get(key), spec) for key, _, spec in table]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def replace_section(path: str, begin: str, end: str, body: str, header: str = "") -> None:
+    """Put ``body`` between the ``begin`` and ``end`` markers of the Markdown file ``path``
+    (appended with its markers when they are not there; a new file starts with
+    ``header``); the rest of the file stays as it is (the hand-written parts)."""
+    from .safe_write import checked_write
+
+    text = open(path).read() if os.path.exists(path) else header
+    block = "{}\n{}\n{}".format(begin, body.rstrip("\n"), end)
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        text = head + block + rest.split(end, 1)[1]
+    else:
+        text = text.rstrip("\n") + ("\n\n" if text.strip() else "") + block + "\n"
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with checked_write(path) as stream:
+        stream.write(text)

@@ -34,6 +34,7 @@ import time
 from typing import Dict, List, Optional, Sequence
 
 from .. import robustness as rb
+from ..reports import replace_section
 from ..resources import package_path
 
 DEFAULT_FOLDER = os.path.join("..", "shared", "datasets")
@@ -294,24 +295,6 @@ def write_csv(path: str, rows) -> None:
         writer.writeheader()
         for row in rows:
             writer.writerow({k: row.get(k) for k in CSV_COLUMNS})
-
-
-def replace_section(path: str, begin: str, end: str, body: str, header: str = "") -> None:
-    """Put ``body`` between the ``begin`` and ``end`` markers of ``path`` (appended with its
-    markers when they are not there; a new file starts with ``header``); the rest of the
-    file stays as it is (hand-written sections, the peers' table)."""
-    from ..safe_write import checked_write
-
-    text = open(path).read() if os.path.exists(path) else header
-    block = "{}\n{}\n{}".format(begin, body.rstrip("\n"), end)
-    if begin in text and end in text:
-        head, rest = text.split(begin, 1)
-        text = head + block + rest.split(end, 1)[1]
-    else:
-        text = text.rstrip("\n") + ("\n\n" if text.strip() else "") + block + "\n"
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    with checked_write(path) as stream:
-        stream.write(text)
 
 
 def write_docs(path: str, meta, cells, floor, models, figures: Sequence[str]) -> None:

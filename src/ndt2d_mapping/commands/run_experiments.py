@@ -17,7 +17,7 @@ import time
 from typing import Dict, List
 
 from .. import reports
-from ..reports import formatted, rows
+from ..reports import formatted, replace_section, rows
 from ..resources import package_path
 from ..experiments import ODOMETRY, PRESETS, WORLDS, run_mapping
 
@@ -235,19 +235,7 @@ def run_logs(args, started: float) -> int:
 
 
 def _replace_section(path: str, begin: str, end: str, body: str) -> None:
-    """Put ``body`` between the ``begin`` and ``end`` markers of ``path`` (appended, with
-    its markers, if they are not there yet), leaving the rest of the file as it is."""
-    from ..safe_write import checked_write
-
-    text = open(path).read() if os.path.exists(path) else "# Experiments, scored\n\n"
-    block = "{}\n{}\n{}".format(begin, body.rstrip("\n"), end)
-    if begin in text and end in text:
-        head, rest = text.split(begin, 1)
-        text = head + block + rest.split(end, 1)[1]
-    else:
-        text = text.rstrip("\n") + "\n\n" + block + "\n"
-    with checked_write(path) as stream:
-        stream.write(text)
+    replace_section(path, begin, end, body, "# Experiments, scored\n\n")
 
 
 def write_document(args, rows, table, notes) -> None:
