@@ -73,19 +73,24 @@ def register(local_map: LocalMap, query: np.ndarray, prior: Prior, config: Match
                 break                       # too poor to win after refinement
             result = match(local_map, query, candidate.pose, pull, config, levels=[local_map.level_count - 1],
                            times=times, gate=False)
-            if result.success and (se2.distance(result.pose, candidate.pose) > MAX_REFINEMENT[0] or
-                                   se2.angle_difference(result.pose, candidate.pose) > MAX_REFINEMENT[1]):
+            fit = score(raster, points, result.pose) if result.success else 0.0
+            # A refinement that left its start's basin diverged - unless it fits better than
+            # its start did (it found the basin the search's coarse step missed: the
+            # posterior below decides between it and the others).
+            if result.success and fit < candidate.raw and (
+                    se2.distance(result.pose, candidate.pose) > MAX_REFINEMENT[0] or
+                    se2.angle_difference(result.pose, candidate.pose) > MAX_REFINEMENT[1]):
                 result.success, result.reason = False, DIVERGED
                 result.pose = prediction.copy()
             result.search_score = candidate.raw
-            refined.append((candidate, result))
-        for candidate, result in refined:
+            refined.append((candidate, result, fit))
+        for candidate, result, fit in refined:
             # The refined poses' correlative scores weighed by the prior (the motion prior
             # itself, not the weakened one of a wider search) decide; a match far from the
             # prediction must fit well to be believed (a confident wrong edge folds the map;
             # a failed match keeps the odometry with its uncertainty).
             if result.success:
-                posterior = score(raster, points, result.pose) * float(prior_weight(
+                posterior = fit * float(prior_weight(
                     result.pose, prediction, prior.information, config.search_prior_softness))
                 if posterior < config.search_min_posterior * typical_score:
                     result.success, result.reason = False, IMPLAUSIBLE
