@@ -169,7 +169,10 @@ def test_edge_covariances_the_mapper_makes_pass_the_condition_bound():
         assert covariance_problem(covariance) is None
         stddev = np.sqrt(np.diag(covariance))
         worst = min(worst, np.linalg.eigvalsh(covariance / np.outer(stddev, stddev))[0])
-    assert worst > 1e-3          # nine orders of magnitude from MIN_CORRELATION_EIGENVALUE
+    # Six orders of magnitude from MIN_CORRELATION_EIGENVALUE (1e-12) at least; the most
+    # correlated edges are degenerate matches' (a corridor: its axis taken from the motion
+    # prior, whose heading and lateral errors go together), about 1e-4.
+    assert worst > 1e-6
 
 
 @pytest.mark.parametrize("covariance, words", [
