@@ -9,12 +9,14 @@
   <arg name="gui" default="false"/>
   <arg name="gui_camera" default="follow"/>
   <arg name="show_window" default="false"/>
-  <!-- Up to 12x real time (0: as fast as the machine can).  The route driver keeps up: it
-       answers each pose as it arrives, and the robot stays level when a late command lets
-       the watchdog stop it.  At 20x the simulator took so much of two cores that in 3 of
-       12 demos the mapper fell behind and dropped 600-750 of 7,800 scans; at 12x it dropped
-       0.1-4.3 % in five (counted as queue_full). -->
-  <arg name="real_time_factor" default="12"/>
+  <!-- 4x real time (0: as fast as the machine can).  The route driver keeps up: it answers
+       each pose as it arrives, and the robot stays level when a late command lets the
+       watchdog stop it.  The SLAM front end's correlative search costs the mapper about
+       10-20 ms a scan in-process and several times that in the node, so it maps a share of
+       the scans (the rest dropped, counted as queue_full, with a warning): on 2 cores at 4x,
+       1,802 of 7,574 scans, 100 % of cell means within 10 cm, ATE 0.019 m; at 12x, under
+       load, 416 of 7,774. -->
+  <arg name="real_time_factor" default="4"/>
   <arg name="stop_and_scan" default="false"/>
   <arg name="rolling_scan" default="true"/>
   <arg name="ideal_odometry" default="false"/>

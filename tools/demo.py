@@ -65,7 +65,10 @@ def main() -> int:
     os.makedirs(maps, exist_ok=True)
     target = os.path.join(maps, args.world + ".yaml")
     estimate, truth = os.path.join(maps, args.world + ".tum"), os.path.join(maps, args.world + ".truth.tum")
-    for stale in (estimate, truth):
+    # The demo's own outputs of an earlier run are replaced (the node would keep a map of
+    # another session that has more keyframes and write beside it).
+    stem = os.path.splitext(target)[0]
+    for stale in (estimate, truth, target, stem + ".png", stem + "_occupancy.pgm", stem + "_occupancy.yaml"):
         if os.path.exists(stale):
             os.remove(stale)
     command = ["roslaunch", "ndt2d_mapping", "demo.launch", "world:=" + args.world, "preset:=" + args.preset,
