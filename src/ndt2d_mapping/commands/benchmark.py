@@ -243,8 +243,9 @@ def bench_map(scans) -> None:
 
 
 def bench_match(scans) -> None:
-    """Scan-to-map NDT matching, timed call by call during SLAM over the willow_garage
-    scans with the simulator's realistic wheel odometry drift added to their poses."""
+    """Scan-to-map registration (the correlative search and its NDT refinement), timed
+    call by call during SLAM over the willow_garage scans with the simulator's moderate
+    wheel odometry drift added to their poses."""
     from .. import se2
     from ..laser_poses import FixedSource
     from ..presets import load_preset
@@ -253,7 +254,7 @@ def bench_match(scans) -> None:
 
     config = load_preset("default")
     timings: List[float] = []
-    original = estimator_module.match
+    original = estimator_module.register
 
     def timed(*args, **kwargs):
         started = time.perf_counter()
@@ -274,7 +275,7 @@ def bench_match(scans) -> None:
         correction = se2.compose(odom, se2.inverse(first))
         drifted.append((scan, FixedSource(se2.compose(correction, poses))))
         previous = first
-    estimator_module.match = timed
+    estimator_module.register = timed
     try:
         session = Session(config)
         started = time.perf_counter()
@@ -282,11 +283,12 @@ def bench_match(scans) -> None:
             session.process(scan, source)
         total = time.perf_counter() - started
     finally:
-        estimator_module.match = original
+        estimator_module.register = original
     slam = session.statistics()["slam"]
     ms = 1000.0 * np.array(timings)
     report("match_ms/median", float(np.median(ms)),
-           "scan-to-map match per 720-ray scan (NDT 1.0 + 0.5 m levels, point-to-line refinement): median {:.2f} ms, "
+           "scan-to-map registration per 720-ray scan (correlative search, NDT refinement of its distinct "
+           "candidates): median {:.2f} ms, "
            "90th percentile {:.2f} ms ({} matches)".format(np.median(ms), np.percentile(ms, 90), len(ms)))
     report("slam_ms_per_scan", 1000.0 * total / len(drifted),
            "SLAM per scan in all (matching, keyframes, loop closure, ISAM2): {:.2f} ms ({} scans: {} matched, {} "
