@@ -18,7 +18,6 @@ import unittest
 import numpy as np
 import rospy
 import rostest
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TransformStamped
 from nav_msgs.msg import MapMetaData, OccupancyGrid, Odometry
 from nav_msgs.srv import GetMap
@@ -27,6 +26,7 @@ from std_srvs.srv import Trigger
 from tf2_msgs.msg import TFMessage
 
 from ndt2d_mapping.mapfile import load_map
+from ndt2d_mapping.nodes.diagnostics_monitor import DiagnosticsMonitor
 from ndt2d_mapping.srv import DeserializeMap, SaveMap, SerializeMap
 
 NODE = "/data_handle"
@@ -114,21 +114,13 @@ class ServicesIntegration(unittest.TestCase):
         rospy.init_node("services_integration_test")
         cls.folder = rospy.get_param("~folder")
         cls.lock = threading.Lock()
-        cls.values, cls.map, cls.metadata, cls.messages = {}, None, None, 0
-        rospy.Subscriber("/diagnostics", DiagnosticArray, cls._on_diagnostics, queue_size=10)
+        cls.map, cls.metadata = None, None
+        cls.monitor = DiagnosticsMonitor()
         rospy.Subscriber("/map", OccupancyGrid, cls._on_map, queue_size=2)
         rospy.Subscriber("/map_metadata", MapMetaData, cls._on_metadata, queue_size=2)
         cls.robot = Robot()
         cls.robot.start()
         cls.wait_for(lambda v: int(v.get("slam/keyframes", 0)) >= 4, 120, "4 keyframes")
-
-    @classmethod
-    def _on_diagnostics(cls, msg):
-        for status in msg.status:
-            if status.name.startswith("data_handle"):
-                with cls.lock:
-                    cls.values = {kv.key: kv.value for kv in status.values}
-                    cls.messages += 1
 
     @classmethod
     def _on_map(cls, msg):
@@ -142,33 +134,16 @@ class ServicesIntegration(unittest.TestCase):
 
     @classmethod
     def diagnostics(cls):
-        with cls.lock:
-            return dict(cls.values)
+        return dict(cls.monitor)
 
     @classmethod
     def wait_for(cls, condition, timeout, what):
-        deadline = time.time() + timeout
-        while time.time() < deadline and not rospy.is_shutdown():
-            values = cls.diagnostics()
-            if values and condition(values):
-                return values
-            time.sleep(0.2)
-        raise AssertionError("waited {} s for {}; diagnostics: {}".format(timeout, what, cls.diagnostics()))
+        return cls.monitor.wait_for(condition, timeout, what)
 
     @classmethod
     def settled(cls):
-        """Diagnostics from after the scan being mapped when the node was paused: the
-        second message from now (each is built when it is sent, 1 Hz)."""
-        time.sleep(0.5)
-        with cls.lock:
-            seen = cls.messages
-        deadline = time.time() + 10
-        while time.time() < deadline:
-            with cls.lock:
-                if cls.messages >= seen + 2:
-                    return dict(cls.values)
-            time.sleep(0.05)
-        raise AssertionError("no /diagnostics for 10 s")
+        """Diagnostics from after the scan being mapped when the node was paused."""
+        return cls.monitor.settled()
 
     def wait_for_scans(self, count):
         """Wait until the node has received ``count`` more scans (from its own counter)."""

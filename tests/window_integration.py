@@ -6,15 +6,15 @@ thread, again and again (issue: "main thread is not in main loop", Tcl_AsyncDele
 services_integration does) and watches it for ~watch_time s after the saves."""
 import os
 import sys
-import threading
 import time
 import unittest
 
 import rosnode
 import rospy
 import rostest
-from diagnostic_msgs.msg import DiagnosticArray
 from std_srvs.srv import Trigger
+
+from ndt2d_mapping.nodes.diagnostics_monitor import DiagnosticsMonitor
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from services_integration import Robot  # noqa: E402  (the scans, odometry and tf of a swaying robot)
@@ -26,23 +26,12 @@ class WindowIntegration(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         rospy.init_node("window_integration_test")
-        cls.lock = threading.Lock()
-        cls.values, cls.messages = {}, 0
-        rospy.Subscriber("/diagnostics", DiagnosticArray, cls._on_diagnostics, queue_size=10)
+        cls.monitor = DiagnosticsMonitor()
         cls.robot = Robot()
         cls.robot.start()
 
-    @classmethod
-    def _on_diagnostics(cls, msg):
-        for status in msg.status:
-            if status.name.startswith("data_handle"):
-                with cls.lock:
-                    cls.values = {kv.key: kv.value for kv in status.values}
-                    cls.messages += 1
-
     def diagnostics(self):
-        with self.lock:
-            return dict(self.values), self.messages
+        return self.monitor.snapshot()
 
     def test_saves_with_the_window_open(self):
         if not os.environ.get("DISPLAY"):

@@ -117,20 +117,11 @@ def _init_node(name: str) -> None:
 SUBSCRIBED = ("/odom", "/tf", "/scan", "/ground_truth/odom", "/joint_states")
 
 
-def subscribe_diagnostics() -> dict:
-    """A dict kept up to date with the data_handle node's /diagnostics values."""
-    import rospy
-    from diagnostic_msgs.msg import DiagnosticArray
+def subscribe_diagnostics():
+    """The data_handle node's /diagnostics values, kept up to date (a mapping)."""
+    from ..nodes.diagnostics_monitor import DiagnosticsMonitor
 
-    diagnostics: dict = {}
-
-    def on_diag(msg):
-        for status in msg.status:
-            if status.name.startswith("data_handle"):
-                diagnostics.update({kv.key: kv.value for kv in status.values})
-
-    rospy.Subscriber("/diagnostics", DiagnosticArray, on_diag)
-    return diagnostics
+    return DiagnosticsMonitor()
 
 
 def bench_sim_node(seconds: float = 20.0) -> None:
