@@ -113,6 +113,44 @@ def test_slam_on_real_scans_with_drifting_odometry(model, seed):
     assert row["loops"] >= 5
 
 
+def test_laser_only_slam_on_real_scans():
+    """No odometry at all (build_map --pose none): the excerpt's 0.65 m steps, turns of up
+    to 30 deg between scans, mapped from the laser alone within 5 cm ATE of the corrected
+    poses (the constant velocity, the last step again and standing still searched; the
+    first version, constant velocity only, gave 8 cm, 0.57 m at worst)."""
+    row = run_job(Job(EXCERPT, "laser", 0))
+    assert row["error"] is None and row["scans"] == 150
+    assert row["ate"] < 0.05 and row["ate_max"] < 0.2 and row["relation_m"] < 0.04
+    assert row["loops"] >= 5
+
+
+def test_a_scan_seeing_new_ground_is_registered_on_its_known_part(log):
+    """A scan whose points fall mostly where the map has nothing (a room entered: here
+    twice its points again, pushed 6 and 9 m out) overlaps the map less than min_overlap: with partial_overlap
+    (without odometry) it is registered on the points where the map is known; without it
+    the match is refused (the odometry keeps the pose)."""
+    records, poses = log
+    config = MatcherConfig()
+    checked = 0
+    for k in range(12, 150, 23):
+        local = LocalMap(in_map(records, poses, range(k - 10, k)), config, around=poses[k])
+        points = own_frame(records[k])
+        out = points / np.hypot(points[:, 0], points[:, 1])[:, None]
+        query = np.vstack([points, points + 6.0 * out, points + 9.0 * out])
+        offset = np.array([0.2, -0.15, math.radians(6)])
+        prior = Prior(se2.compose(poses[k], offset), np.diag([0.15 ** 2, 0.15 ** 2, math.radians(8) ** 2]))
+        refused = register(local, query, prior, config)
+        accepted = register(local, query, prior, config, partial_overlap=True)
+        if accepted.overlap >= config.min_overlap:
+            continue                            # enough overlap anyway: not the case tested
+        checked += 1
+        assert not refused.success and refused.reason == "low_overlap"
+        assert accepted.success
+        assert se2.distance(accepted.pose, poses[k]) < 0.06
+        assert se2.angle_difference(accepted.pose, poses[k]) < math.radians(0.6)
+    assert checked >= 4
+
+
 # ---------------------------------------------------------------- laser conventions
 def arc(beams, fov):
     """Ranges of a 3 m circle around the laser with a 1 m radius wall ahead: distinct values."""

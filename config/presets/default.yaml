@@ -86,6 +86,13 @@ motion:
   no_odometry_stddev_xy: 0.3
   # ... and this [rad]
   no_odometry_stddev_yaw: 0.17453292519943295
+  # ... and, besides, the hypotheses of the last step once more and of standing still, with
+  # this prior weight against the constant velocity's 1 (a tie goes to the constant
+  # velocity)
+  no_odometry_alternative_weight: 0.7
+  # ... and the search covers at least this heading either side (between two scans of a log
+  # thinned by distance a robot may have turned any amount) [rad]
+  no_odometry_window_yaw: 3.141592653589793
   # learn the prior's width from the matches' innovations (the coefficients above are then
   # its floor)
   adaptive: true

@@ -185,6 +185,16 @@ def score(grid: CorrelativeGrid, points: np.ndarray, pose, min_known: float = 0.
     return float(_normalised(values, known, min_known)[0])
 
 
+def known_share(grid: CorrelativeGrid, points: np.ndarray, pose) -> float:
+    """The share of ``points`` (N, 2, own frame) at ``pose`` (3,) that fall where the map
+    has something within the grid's ``known_radius``."""
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    if not len(points):
+        return 0.0
+    ij = grid.pixels(_rotated(points, np.array([pose[2]]))[0] + np.asarray(pose, dtype=float)[:2])
+    return float(grid.known_values(ij[:, 0], ij[:, 1]).mean())
+
+
 def search(grid: CorrelativeGrid, points: np.ndarray, centre, window: float, yaw_window: float,
            yaw_step: float, prior: Optional[Tuple[np.ndarray, np.ndarray]] = None, prior_softness: float = 3.0,
            candidates: int = 4, fine_yaw_step: Optional[float] = None, min_known: float = 0.4,

@@ -24,7 +24,8 @@ from .keyframes import Keyframe, KeyframeConfig, KeyframeStore
 from .drift import ChainDrift, consistency, edge_variance
 from .loop_closure import LoopCandidate, LoopCloser, LoopConfig
 from .matcher import LocalMap, MatcherConfig, MatchResult, Prior, match, unskew, voxel_filter, voxel_indices
-from .motion import MotionConfig, MotionPrior
+from .correlative import prior_weight
+from .motion import MotionConfig, MotionPrior, no_odometry_hypotheses
 from .registration import register
 from .pose_graph import LOOP, ODOMETRY, Edge, GraphError, PoseGraph, covariance_to_local
 
@@ -89,6 +90,8 @@ class SlamEstimator:
         self.motion: MotionConfig = settings.motion.validate()
         self.motion_prior = MotionPrior(self.motion)
         self._floor = (self.motion.stddev_xy, self.motion.stddev_yaw)
+        self._alternatives: List[Tuple[Prior, float]] = []   # without odometry: other motion hypotheses, weights
+        self._odometry = False                 # the last prediction was the odometry's
         self._typical_score = 0.5              # running mean of good matches' correlative scores
         self.settings = settings
         self.keyframes = KeyframeStore(self.keyframe_config.resolution, self.keyframe_config.max_points)
@@ -169,7 +172,8 @@ class SlamEstimator:
                 se2.angle_difference(anchor_pose, prediction) >= 0.8 * kf.angle
             estimate = self._estimate(points, odom, prediction, prior, always=keyframe_due,
                                       times=times if keyframe_due else None)
-            if stamp > self._last_stamp:      # for the constant-velocity prediction (no odometry)
+            if stamp >= self._last_stamp and (odom is not None or estimate.status == MATCHED):
+                # for the constant-velocity prediction (no odometry; not from a failed match's guess)
                 self._velocity = (se2.between(self._last_pose, estimate.pose), stamp - self._last_stamp)
             anchor = len(self.keyframes) - 1
             anchor_pose = self.graph.poses[anchor]
@@ -192,6 +196,12 @@ class SlamEstimator:
         prediction, sxy, syaw, floor = self.motion_prior.predict(self._last_pose, self._last_odom, odom,
                                                                  self._velocity, elapsed)
         self._floor = floor
+        self._alternatives = []
+        self._odometry = odom is not None and self._last_odom is not None
+        if not self._odometry:
+            weight = self.motion.no_odometry_alternative_weight
+            self._alternatives = [(Prior.diagonal(pose, sxy, syaw), weight) for pose in
+                                  no_odometry_hypotheses(self._last_pose, prediction, self._velocity, sxy, syaw)]
         return prediction, Prior.diagonal(prediction, sxy, syaw)
 
     def _estimate(self, points: np.ndarray, odom, prediction: np.ndarray, prior: Prior,
@@ -209,7 +219,10 @@ class SlamEstimator:
         index = self._query_index(points)
         query = points[index]
         query_times = None if times is None else times[index]
-        result = register(self.local_map, query, prior, cfg, self._typical_score, query_times)
+        result = register(self.local_map, query, prior, cfg, self._typical_score, query_times,
+                          alternatives=self._alternatives,
+                          least_window_yaw=0.0 if self._odometry else self.motion.no_odometry_window_yaw,
+                          partial_overlap=not self._odometry)
         self.stats.matching_time += time.perf_counter() - started
         self.stats.iterations += result.iterations
         if result.degenerate:
@@ -221,7 +234,10 @@ class SlamEstimator:
             self.stats.last_score = result.score
             self._last_status = MATCHED
             self._typical_score += 0.1 * (result.search_score - self._typical_score)
-            self.motion_prior.learn(prediction, result.pose, self._floor, odom is not None and self._last_odom is not None)
+            # The innovation from the hypothesis that explains the match best.
+            nearest, _ = max([(prior, 1.0)] + self._alternatives, key=lambda p: p[1] * float(prior_weight(
+                result.pose.copy(), p[0].pose, p[0].information, cfg.search_prior_softness)))
+            self.motion_prior.learn(nearest.pose, result.pose, self._floor, self._odometry)
             return ScanEstimate(result.pose, MATCHED, result)
         self.stats.failed[result.reason] = self.stats.failed.get(result.reason, 0) + 1
         self._last_status = FAILED

@@ -173,7 +173,8 @@ class MatchResult:
     degenerate_directions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     scale: float = 1.0
     correction: float = 0.0       # Mahalanobis² of the move from the prior (0 without one)
-    converged_pose: Optional[np.ndarray] = None   # where it converged, when not trusted
+    converged_pose: Optional[np.ndarray] = None   # where it converged, when not trusted ...
+    converged_covariance: Optional[Tuple[np.ndarray, np.ndarray]] = None   # ... its (covariance, model's)
     skew: float = 0.0             # rad/s, the de-skewing's yaw-rate error found (match(times=...))
     model_covariance: Optional[np.ndarray] = None   # ``covariance`` without the floor for NDT's bias
     search_score: float = 0.0     # the correlative score of the start (registration.register)
@@ -498,7 +499,7 @@ def match(local_map: LocalMap, points: np.ndarray, initial, prior: Optional[Prio
     elif gate and prior is not None and result.correction > CHI2_3DOF_999:
         result.success, result.reason = False, INCONSISTENT
     if not result.success:
-        result.converged_pose = result.pose
+        result.converged_pose, result.converged_covariance = result.pose, (result.covariance, result.model_covariance)
         result.pose = (prior.pose if prior is not None else start).copy()
         result.covariance = result.model_covariance = fallback_covariance
     return result

@@ -32,6 +32,13 @@ class MotionConfig:
     no_odometry_stddev_xy: float = knob(0.3, "without odometry (a laser-only log or bag): constant velocity, with "
                                         "this standard deviation ...", "m", gt=0)
     no_odometry_stddev_yaw: float = knob(math.radians(10.0), "... and this", "rad", gt=0)
+    no_odometry_alternative_weight: float = knob(0.7, "... and, besides, the hypotheses of the last step once "
+                                                 "more and of standing still, with this prior weight against the "
+                                                 "constant velocity's 1 (a tie goes to the constant velocity)",
+                                                 gt=0, le=1)
+    no_odometry_window_yaw: float = knob(math.pi, "... and the search covers at least this heading either side "
+                                         "(between two scans of a log thinned by distance a robot may have turned "
+                                         "any amount)", "rad", gt=0, le=math.pi)
     adaptive: bool = knob(True, "learn the prior's width from the matches' innovations (the coefficients above "
                           "are then its floor)")
     initial_scale: float = knob(3.0, "the learnt width starts at this times the floor (wide: nothing is known of "
@@ -98,6 +105,23 @@ def predict(config: MotionConfig, last_pose: np.ndarray, last_odom: Optional[np.
             delta = motion * (elapsed / dt) if dt > 0 else motion
         sxy, syaw = config.no_odometry_stddev_xy, config.no_odometry_stddev_yaw
     return se2.compose(last_pose, delta), sxy, syaw
+
+
+def no_odometry_hypotheses(last_pose: np.ndarray, prediction: np.ndarray,
+                           velocity: Optional[Tuple[np.ndarray, float]], sxy: float, syaw: float):
+    """Without odometry, the other hypotheses of the motion besides ``prediction`` (the
+    constant velocity over the time elapsed): the last step once more (a log thinned by
+    distance, whose scans are a step, not a time, apart; a bag whose scans were dropped)
+    and standing still (a robot that stopped, or turns on the spot) - each unless within
+    (``sxy``, ``syaw``) of one before it.  The search covers each, and their max-mixture
+    is the prior (registration.register)."""
+    candidates = [se2.compose(last_pose, velocity[0])] if velocity is not None else []
+    candidates.append(np.asarray(last_pose, dtype=float).copy())
+    kept = [np.asarray(prediction, dtype=float)]
+    for pose in candidates:
+        if all(se2.distance(pose, other) >= sxy or se2.angle_difference(pose, other) >= syaw for other in kept):
+            kept.append(pose)
+    return kept[1:]
 
 
 class MotionPrior:
