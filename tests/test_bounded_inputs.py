@@ -584,3 +584,49 @@ def test_the_bad_connection_filter_throttles_and_drops_tracebacks():
     assert len(lines) == 2 and lines[-1] == "something else"       # 5 s: one line, then the unrelated one
     assert "refusing connections that are not ROS" in lines[0] and "1 so far" in lines[0]
     assert "\n" not in lines[0]
+
+
+def test_a_graph_that_cannot_be_rebuilt_with_its_closures_drops_them_and_goes_on(monkeypatch):
+    """F10: seen on a laser-only outdoor log: the update fails, and so does the rebuild
+    from the current estimate with the closures: the priors and the chain (a tree) are
+    rebuilt alone, the closures dropped and counted, and the graph goes on."""
+    from ndt2d_mapping.slam import pose_graph
+    from ndt2d_mapping.slam.pose_graph import LOOP, GraphError, PoseGraph
+
+    graph = PoseGraph()
+    for k in range(6):
+        graph.add_pose([0.5 * k, 0.0, 0.0])
+        if k:
+            graph.add_edge(k - 1, k, [0.5, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]))
+    graph.optimise()
+    loop = graph.add_edge(0, 5, [2.5, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]), LOOP)
+    assert graph.close_loops([loop]) == {id(loop): True} and loop.active
+    real = pose_graph.gtsam.ISAM2
+    failures = {"left": 0}
+
+    class Failing:
+        def __init__(self, *args):
+            self._isam = real(*args)
+
+        def update(self, *args):
+            if args and failures["left"]:
+                failures["left"] -= 1
+                raise RuntimeError("\nIndeterminate linear system detected while working near variable 6")
+            return self._isam.update(*args)
+
+        def __getattr__(self, name):
+            return getattr(self._isam, name)
+
+    monkeypatch.setattr(pose_graph.gtsam, "ISAM2", Failing)
+    graph._rebuild(graph._values_of(graph.poses))       # the graph as it was, in a failing ISAM2
+    failures["left"] = 2                                # the next update and the rebuild with the closure
+    graph.add_pose([3.0, 0.0, 0.0])
+    graph.add_edge(5, 6, [0.5, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]))
+    with pytest.raises(GraphError, match="Indeterminate"):
+        graph.optimise()
+    assert not loop.active and graph.closures_dropped == 1 and len(graph.poses) == 7
+    graph.add_pose([3.5, 0.0, 0.0])
+    graph.add_edge(6, 7, [0.5, 0.0, 0.0], np.diag([1e-4, 1e-4, 1e-5]))
+    poses = graph.optimise()                            # and it goes on
+    np.testing.assert_allclose(poses[:6, 0], 0.5 * np.arange(6), atol=1e-6)
+    assert len(poses) == 8

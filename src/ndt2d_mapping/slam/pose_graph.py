@@ -123,6 +123,7 @@ class PoseGraph:
         self.optimisations = 0
         self.gnc_runs = 0
         self.errors = 0
+        self.closures_dropped = 0
         self.last_error: Optional[str] = None
 
     def _new_isam(self):
@@ -186,7 +187,7 @@ class PoseGraph:
             self._new_factors, self._new_values, self._pending_factors = (gtsam.NonlinearFactorGraph(), gtsam.Values(),
                                                                           [])
             self._fail(error)
-            self._rebuild(self._values_of(self._poses))
+            self._rebuild_safely(self._values_of(self._poses))
             raise GraphError(self.last_error) from None
         for edge, index in zip(self._pending_factors, result.getNewFactorsIndices()):
             if edge is not None:
@@ -247,6 +248,20 @@ class PoseGraph:
         self._isam = isam
         self._poses = self._extract(isam.calculateEstimate())
 
+    def _rebuild_safely(self, values) -> None:
+        """:meth:`_rebuild` after a failure; if GTSAM cannot solve even that (seen on a
+        laser-only outdoor log: hundreds of chain edges weakened, stiff closures across
+        them), the closures are dropped (counted in ``closures_dropped``) and the priors and
+        the chain - a tree, always solvable - are rebuilt alone."""
+        try:
+            self._rebuild(values)
+        except RuntimeError:
+            for edge in self.edges:
+                if edge.kind == LOOP and edge.active:
+                    edge.active = False
+                    self.closures_dropped += 1
+            self._rebuild(values)
+
     def close_loops(self, candidates: List[Edge]) -> Dict[int, bool]:
         """Decide the candidate closures (and re-decide the kept ones) by GNC over the whole
         graph, the chain and priors known inliers; then rebuild ISAM2 with the kept ones
@@ -274,7 +289,7 @@ class PoseGraph:
             self._fail(error)
             for edge in candidates:
                 edge.active = False
-            self._rebuild(initial)
+            self._rebuild_safely(initial)
             raise GraphError(self.last_error) from None
         finally:
             self.optimisation_time += time.perf_counter() - started
