@@ -171,11 +171,17 @@ matcher:
   search_radius: 30.0
   # ... scan points scored (a subset of the matched ones)
   search_points: 150
-  # ... translation window around the prediction: at least, at most (3 sigma of the motion
-  # prior in between) [m]
+  # ... translation window around the prediction: at least, at most [m]
   search_window_xy: [0.5, 2.0]
   # ... heading window: at least, at most [rad]
   search_window_yaw: [0.4363323129985824, 3.141592653589793]
+  # a scan seeing new ground is registered on the points where the map is known
+  # (min_overlap of them) with odometry too, not only without (where a failed match leaves
+  # only a guess)
+  partial_overlap_with_odometry: false
+  # ... between them, this many standard deviations of the motion prior (translation,
+  # heading)
+  search_window_sigmas: [3.0, 3.0]
   # ... its best distinct poses refined by NDT (the best refined one wins) ...
   search_refine: 3
   # ... poses this far apart in translation or heading being distinct (other hypotheses)

@@ -222,7 +222,7 @@ class SlamEstimator:
         result = register(self.local_map, query, prior, cfg, self._typical_score, query_times,
                           alternatives=self._alternatives,
                           least_window_yaw=0.0 if self._odometry else self.motion.no_odometry_window_yaw,
-                          partial_overlap=not self._odometry)
+                          partial_overlap=not self._odometry or cfg.partial_overlap_with_odometry)
         self.stats.matching_time += time.perf_counter() - started
         self.stats.iterations += result.iterations
         if result.degenerate:

@@ -101,10 +101,15 @@ class MatcherConfig:
     search_radius: float = knob(30.0, "... the raster covers the local map this far around the robot", "m", gt=0)
     search_points: int = knob(150, "... scan points scored (a subset of the matched ones)", ge=20)
     search_window_xy: Tuple[float, ...] = knob((0.5, 2.0), "... translation window around the prediction: at "
-                                               "least, at most (3 sigma of the motion prior in between) [m]",
+                                               "least, at most [m]",
                                                gt=0, length=2)
     search_window_yaw: Tuple[float, ...] = knob((math.radians(25.0), math.pi), "... heading window: at least, "
                                                 "at most [rad]", gt=0, le=math.pi, length=2)
+    partial_overlap_with_odometry: bool = knob(False, "a scan seeing new ground is registered on the points where "
+                                               "the map is known (min_overlap of them) with odometry too, not only "
+                                               "without (where a failed match leaves only a guess)")
+    search_window_sigmas: Tuple[float, ...] = knob((3.0, 3.0), "... between them, this many standard deviations "
+                                                   "of the motion prior (translation, heading)", gt=0, length=2)
     search_refine: int = knob(3, "... its best distinct poses refined by NDT (the best refined one wins) ...", ge=1)
     search_distinct: Tuple[float, ...] = knob((0.5, math.radians(5.0)), "... poses this far apart in translation "
                                               "or heading being distinct (other hypotheses) [m, rad] ...",

@@ -43,7 +43,7 @@ def register(local_map: LocalMap, query: np.ndarray, prior: Prior, config: Match
              alternatives: Sequence[Tuple[Prior, float]] = (), least_window_yaw: float = 0.0,
              partial_overlap: bool = False) -> MatchResult:
     """``query`` (N, 2, the scan's frame) registered to ``local_map`` around
-    ``prior.pose``.  The window: 3σ of ``prior`` clipped to the configured least and most;
+    ``prior.pose``.  The window: ``search_window_sigmas`` σ of ``prior`` clipped to the configured least and most;
     the search's best ``search_refine`` distinct poses (``search_distinct`` apart, scoring at
     least ``search_refine_within`` of the best) are refined by NDT under the prior widened
     ``search_refine_prior`` times, and the refined
@@ -88,8 +88,9 @@ def _register_around(local_map: LocalMap, query: np.ndarray, prior: Prior, prior
     low_xy, high_xy = config.search_window_xy
     low_yaw, high_yaw = config.search_window_yaw
     low_yaw = min(high_yaw, max(low_yaw, least_window_yaw))
-    window_xy = min(high_xy, max(low_xy, 3.0 * sxy))
-    window_yaw = min(high_yaw, max(low_yaw, 3.0 * syaw))
+    sigmas_xy, sigmas_yaw = config.search_window_sigmas
+    window_xy = min(high_xy, max(low_xy, sigmas_xy * sxy))
+    window_yaw = min(high_yaw, max(low_yaw, sigmas_yaw * syaw))
     raster = local_map.raster
     points = subsample(query, config.search_points)
     pixel = config.search_resolution * (1 << config.search_levels)
