@@ -485,6 +485,7 @@ def test_build_map_survives_a_featureless_corridor_laser_only_and_says_how_many_
     assert process.returncode == 0 and "Traceback" not in err, err[-3000:]
     summary = json.loads(process.stdout.decode())
     assert "graph_errors" in summary["map"]["slam"], summary["map"]["slam"]
+    assert summary["map"]["slam"]["closures_dropped"] >= 0
     assert load_map(str(out)).slam_state is not None
 
 

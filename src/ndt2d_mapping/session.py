@@ -206,7 +206,8 @@ class Session:
                            "failed_matches": sum(slam["failed"].values()), "degenerate": slam["degenerate"],
                            "failed_by_reason": dict(slam["failed"]),
                            "loops_closed": slam["loops_closed"], "loops_removed": slam["loops_removed"],
-                           "loops_inconsistent": slam["loops_inconsistent"], "graph_errors": slam["graph_errors"]}
+                           "loops_inconsistent": slam["loops_inconsistent"], "graph_errors": slam["graph_errors"],
+                           "closures_dropped": slam["closures_dropped"]}
         if "localization" in extra:
             out["localization"] = extra["localization"]
         return out
@@ -230,8 +231,9 @@ class Session:
                          "kept ({} removed)".format(slam["keyframes"], slam["scans_matched"], slam["failed_matches"],
                                                    slam["degenerate"], slam["loops_closed"], slam["loops_removed"]))
             if slam["graph_errors"]:
-                lines.append("SLAM: {} optimisations GTSAM could not do (the edge weakened, mapping went on)".format(
-                    slam["graph_errors"]))
+                lines.append("SLAM: {} optimisations GTSAM could not do (the edge weakened, mapping went on{})".format(
+                    slam["graph_errors"], "; {} loop closures dropped to solve it".format(slam["closures_dropped"])
+                    if slam["closures_dropped"] else ""))
         return "\n".join(lines)
 
     # ------------------------------------------------------------------ files

@@ -64,6 +64,7 @@ class SlamStatistics:
     loops_removed: int = 0
     loops_inconsistent: int = 0      # verified closures refused: more correction than the chain could drift
     graph_errors: int = 0            # optimisations GTSAM could not do (recovered: the edge weakened)
+    closures_dropped: int = 0        # ... and loop closures dropped when even the rebuild could not be solved
     matching_time: float = 0.0
     loop_time: float = 0.0
     optimisation_time: float = 0.0
@@ -243,6 +244,12 @@ class SlamEstimator:
         self._last_status = FAILED
         return ScanEstimate(prediction, FAILED, result)
 
+    def _graph_failed(self, error: GraphError) -> None:
+        """A GraphError caught (the graph recovered, see PoseGraph): counted, remembered."""
+        self.stats.graph_errors += 1
+        self.stats.closures_dropped = self.graph.closures_dropped
+        self.last_error = str(error)
+
     def _query(self, points: np.ndarray) -> np.ndarray:
         """A scan's points for matching: within local_map_radius, thinned."""
         return points[self._query_index(points)]
@@ -281,8 +288,7 @@ class SlamEstimator:
         try:
             self.graph.optimise()
         except GraphError as error:     # the new edge was weakened and the graph rebuilt: mapping goes on
-            self.stats.graph_errors += 1
-            self.last_error = str(error)
+            self._graph_failed(error)
         self.stats.optimisation_time += time.perf_counter() - started
         self.stats.keyframes = len(self.keyframes)
         estimate.keyframe = True
@@ -327,8 +333,7 @@ class SlamEstimator:
             try:
                 kept = self.graph.close_loops(found)
             except GraphError as error:
-                self.stats.graph_errors += 1
-                self.last_error = str(error)
+                self._graph_failed(error)
                 kept = {}
             self.stats.optimisation_time += time.perf_counter() - optimised
             closed = sum(1 for e in found if kept.get(id(e)))
@@ -444,8 +449,7 @@ class SlamEstimator:
         try:
             self.graph.optimise()
         except GraphError as error:
-            self.stats.graph_errors += 1
-            self.last_error = str(error)
+            self._graph_failed(error)
         self.stats.keyframes = len(self.keyframes)
         self.version += 1
         self._matched_odom = odom
