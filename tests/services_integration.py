@@ -151,6 +151,8 @@ class ServicesIntegration(unittest.TestCase):
         return self.wait_for(lambda v: int(v["scans_received"]) >= start + count, 60, "{} more scans".format(count))
 
     def test_services(self):
+        values = self.diagnostics()           # a square room mapped: the graph solved every time
+        self.assertEqual((values.get("slam/graph_errors"), values.get("slam/closures_dropped")), ("0", "0"), values)
         self.check_map_topics()
         keyframes = self.check_pause()
         saved = self.check_saving(keyframes)

@@ -388,7 +388,8 @@ class Robot:
         slam = extra.get("slam")
         if slam:
             for key in ("keyframes", "matched", "predicted", "degenerate", "loops_closed", "loops_removed",
-                        "loop_searches", "mean_score", "last_score", "mean_iterations", "keyframe_bytes"):
+                        "loop_searches", "mean_score", "last_score", "mean_iterations", "keyframe_bytes",
+                        "graph_errors", "closures_dropped"):
                 value = slam.get(key)
                 values["slam/" + key] = round(value, 4) if isinstance(value, float) else value
             values["slam/failed_matches"] = sum(slam["failed"].values())
